@@ -1,0 +1,142 @@
+"""The one error tree of uavdc.
+
+Every error the package raises on purpose derives from :class:`UavdcError`.
+Errors from libraries (pydantic, pymavlink, solvers, sockets) are translated
+once, where they are caught, with ``raise ... from exc``.
+
+::
+
+    UavdcError                      exit code 1 unless a subclass says otherwise
+    ├── MissionError                exit 2  (bad input: the mission file)
+    │   └── MissionValidationError  exit 2  (one or more ``path: reason`` lines)
+    ├── UsageError                  exit 2  (bad command-line arguments)
+    ├── PlanningError               exit 3
+    │   ├── PlanInfeasible          exit 3  (no plan passes the exact check; says why)
+    │   ├── SensorUnservable        exit 3  (an SN has no communication corridor)
+    │   └── SolverFailed            exit 3  (the QP/conic solver returned no solution)
+    ├── LinkError                   exit 1
+    │   ├── LinkLost                exit 1  (no traffic from a peer within the timeout)
+    │   ├── CommandTimeout          exit 1  (no COMMAND_ACK after the retries)
+    │   └── CommandRejected         exit 1  (COMMAND_ACK with a result other than ACCEPTED)
+    ├── VehicleError                exit 1  (the autopilot did not do what was asked)
+    ├── MissionFailed               exit 1  (the flight ended without completing)
+    └── GroundLinkError             exit 1  (MQTT)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+__all__ = [
+    "CommandRejected",
+    "CommandTimeout",
+    "GroundLinkError",
+    "LinkError",
+    "LinkLost",
+    "MissionError",
+    "MissionFailed",
+    "MissionValidationError",
+    "PlanInfeasible",
+    "PlanningError",
+    "SensorUnservable",
+    "SolverFailed",
+    "UavdcError",
+    "UsageError",
+    "VehicleError",
+    "exit_code_for",
+]
+
+
+class UavdcError(Exception):
+    """Base of every error uavdc raises on purpose."""
+
+    exit_code: int = 1
+
+
+class MissionError(UavdcError):
+    """The mission file cannot be used (unreadable, not JSON, invalid)."""
+
+    exit_code = 2
+
+
+class MissionValidationError(MissionError):
+    """A mission failed validation; ``errors`` lists every ``path: reason``."""
+
+    def __init__(self, errors: Sequence[str], *, source: str | None = None) -> None:
+        self.errors: tuple[str, ...] = tuple(errors)
+        self.source = source
+        head = f"{source}: " if source else ""
+        super().__init__(head + "; ".join(self.errors))
+
+
+class UsageError(UavdcError):
+    """Bad command-line arguments."""
+
+    exit_code = 2
+
+
+class PlanningError(UavdcError):
+    """The planner could not produce a valid plan."""
+
+    exit_code = 3
+
+
+class PlanInfeasible(PlanningError):
+    """No plan satisfies the mission's constraints (the exact check failed)."""
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+        super().__init__(reason)
+
+
+class SensorUnservable(PlanningError):
+    """A sensor node has no communication corridor (Algorithm 1 finds no p_{j*,k})."""
+
+    def __init__(self, sensor_id: str, reason: str) -> None:
+        self.sensor_id = sensor_id
+        self.reason = reason
+        super().__init__(f"sensor {sensor_id}: {reason}")
+
+
+class SolverFailed(PlanningError):
+    """The numerical solver returned no usable solution."""
+
+
+class LinkError(UavdcError):
+    """A MAVLink link failed."""
+
+
+class LinkLost(LinkError):
+    """No message from the peer within the link timeout."""
+
+
+class CommandTimeout(LinkError):
+    """A COMMAND_LONG got no COMMAND_ACK after all retries."""
+
+
+class CommandRejected(LinkError):
+    """A COMMAND_LONG was answered with a result other than MAV_RESULT_ACCEPTED."""
+
+    def __init__(self, command: int, result: int, text: str = "") -> None:
+        self.command = command
+        self.result = result
+        super().__init__(text or f"command {command} rejected with result {result}")
+
+
+class VehicleError(UavdcError):
+    """The autopilot did not reach the state the companion asked for."""
+
+
+class MissionFailed(UavdcError):
+    """The flight ended without completing the mission."""
+
+
+class GroundLinkError(UavdcError):
+    """The MQTT ground link failed."""
+
+
+def exit_code_for(exc: BaseException) -> int:
+    """Exit code of the CLI for an error (spec §3): 2 bad input, 3 infeasible, 1 otherwise."""
+    if isinstance(exc, UavdcError):
+        return exc.exit_code
+    return 1

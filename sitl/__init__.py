@@ -1,0 +1,1 @@
+"""Pure-Python software-in-the-loop vehicle, radio channel, jammers and bearing sensor."""
