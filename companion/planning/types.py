@@ -1,0 +1,169 @@
+"""Data passed between the planner's stages (shared vocabulary of companion.planning).
+
+All positions are mission-frame (x north, y east, h up) metres; times are seconds
+of vehicle time. Arrays are numpy float64; the dataclasses are frozen, so treat
+the arrays as read-only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "Corridor",
+    "InitialPath",
+    "JammerEstimate",
+    "PlanResult",
+    "SensorOutcome",
+    "SolveStats",
+    "Trajectory",
+    "Unservable",
+    "VehicleState",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Kinematic state at time ``t_s``: position, velocity, acceleration (3,) each."""
+
+    t_s: float
+    p: FloatArray
+    v: FloatArray
+    a: FloatArray
+
+    @classmethod
+    def at_rest(cls, p: FloatArray | list[float] | tuple[float, ...], t_s: float = 0.0) -> VehicleState:
+        return cls(t_s=t_s, p=np.asarray(p, dtype=float), v=np.zeros(3), a=np.zeros(3))
+
+
+@dataclass(frozen=True, slots=True)
+class JammerEstimate:
+    """A jammer as the planner sees it: horizontal position and velocity, covariance.
+
+    ``cov`` is the 4x4 covariance of (x, y, vx, vy); ``radius_m`` is how far the
+    jammer may plausibly be from ``position`` (e.g. 3-sigma), which corridors
+    are cut against so that a poor estimate makes the plan cautious.
+    """
+
+    index: int
+    position: FloatArray  # (2,) x, y
+    velocity: FloatArray = field(default_factory=lambda: np.zeros(2))  # (2,)
+    height_m: float = 0.0
+    cov: FloatArray = field(default_factory=lambda: np.zeros((4, 4)))
+    radius_m: float = 0.0
+
+    def xyh(self, dt_s: float = 0.0) -> FloatArray:
+        """Predicted (x, y, h) after ``dt_s`` seconds at constant velocity."""
+        xy = self.position + self.velocity * dt_s
+        return np.array([xy[0], xy[1], self.height_m])
+
+
+@dataclass(frozen=True, slots=True)
+class Corridor:
+    """Communication flight corridor of one SN (Algorithm 1): {p : A p <= b} at ``height_m``.
+
+    ``polygon`` lists its vertices counter-clockwise as (V, 2) x, y; the disc of
+    the jamming-free range is approximated by an *inscribed* polygon so that the
+    polygon never exceeds the true region.
+    """
+
+    sensor_index: int
+    sensor_id: str
+    height_m: float
+    A: FloatArray  # (m, 2)
+    b: FloatArray  # (m,)
+    polygon: FloatArray  # (V, 2)
+
+    def contains(self, xy: FloatArray, tol_m: float = 1e-9) -> NDArray[np.bool_]:
+        """Which of the points xy (N, 2) or (2,) lie inside the corridor."""
+        pts = np.atleast_2d(np.asarray(xy, dtype=float))
+        return np.all(pts @ self.A.T <= self.b + tol_m, axis=1)
+
+
+@dataclass(frozen=True, slots=True)
+class Unservable:
+    """An SN that cannot be served now (Algorithm 1 found no p_{j*,k}); a normal outcome."""
+
+    sensor_index: int
+    sensor_id: str
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class InitialPath:
+    """Initial discrete path (Algorithms 2 and 3) at slot ``slot_s`` starting at ``t0_s``.
+
+    ``positions`` has N + 1 rows (slot 0 = the current position). ``dwell`` is a
+    (K, N + 1) boolean mask: slots planned inside SN k's corridor for collecting.
+    ``order`` is the visit order of the sensors that are served (indices).
+    """
+
+    t0_s: float
+    slot_s: float
+    positions: FloatArray  # (N+1, 3)
+    dwell: NDArray[np.bool_]  # (K, N+1)
+    order: tuple[int, ...]
+    corridors: tuple[Corridor | Unservable, ...]
+
+    @property
+    def n_slots(self) -> int:
+        return int(self.positions.shape[0] - 1)
+
+
+@dataclass(frozen=True, slots=True)
+class Trajectory:
+    """A planned trajectory on the slot grid: t (N+1,), p/v/a (N+1, 3), jerk (N, 3)."""
+
+    t_s: FloatArray
+    p: FloatArray
+    v: FloatArray
+    a: FloatArray
+    j: FloatArray
+
+    @property
+    def slot_s(self) -> float:
+        return float(self.t_s[1] - self.t_s[0]) if self.t_s.shape[0] > 1 else 0.0
+
+    @property
+    def n_slots(self) -> int:
+        return int(self.j.shape[0])
+
+
+@dataclass(frozen=True, slots=True)
+class SolveStats:
+    ms: float
+    iterations: int
+    status: Literal["converged", "max_iters", "infeasible", "failed", "trivial"]
+    objective: float
+    initializer: str
+
+
+@dataclass(frozen=True, slots=True)
+class SensorOutcome:
+    """Per-SN result of the exact check (bits by the exact rate (11), counted where >= r_th)."""
+
+    sensor_index: int
+    sensor_id: str
+    servable: bool
+    reason: str | None
+    bits_required: int
+    bits_collected: float
+
+
+@dataclass(frozen=True, slots=True)
+class PlanResult:
+    """A plan and its exact check; ``feasible`` only if the exact check passed."""
+
+    trajectory: Trajectory
+    feasible: bool
+    reasons: tuple[str, ...]  # why not feasible (empty when feasible)
+    sensors: tuple[SensorOutcome, ...]
+    corridors: tuple[Corridor | Unservable, ...]
+    min_clearance_m: float
+    stats: SolveStats
