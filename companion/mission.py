@@ -277,7 +277,8 @@ class Mission(_Model):
         v = self.vehicle
         for name, p in (("start", self.start), ("goal", self.goal)):
             if not v.h_min_m <= p[2] <= v.h_max_m:
-                errors.append((f"{name}[2]", f"height must be within [h_min_m, h_max_m] = [{v.h_min_m:g}, {v.h_max_m:g}]"))
+                limits = f"[h_min_m, h_max_m] = [{v.h_min_m:g}, {v.h_max_m:g}]"
+                errors.append((f"{name}[2]", f"height must be within {limits}"))
             for i, ob in enumerate(self.obstacles):
                 if not self.is_safe(p, ob):
                     errors.append((name, f"inside obstacles[{i}] ('{ob.id}') or its safe distance"))
@@ -364,7 +365,7 @@ def _join(path: Iterable[int | str]) -> str:
 
 def _reason(err: Mapping[str, Any]) -> str:
     kind = err["type"]
-    ctx = err.get("ctx") or {}
+    ctx = {k: (f"{v:g}" if isinstance(v, float) else v) for k, v in (err.get("ctx") or {}).items()}
     simple = {
         "greater_than": lambda: f"must be > {ctx.get('gt')}",
         "greater_than_equal": lambda: f"must be >= {ctx.get('ge')}",
@@ -404,7 +405,7 @@ def _format_errors(exc: pydantic.ValidationError) -> list[str]:
         loc = list(err["loc"])
         original = (err.get("ctx") or {}).get("error")
         if isinstance(original, _CrossErrors):
-            lines += [f"{_join(loc + [p]) if p else _join(loc)}: {r}" for p, r in original.errors]
+            lines += [f"{_join([*loc, p]) if p else _join(loc)}: {r}" for p, r in original.errors]
             continue
         if isinstance(original, _FieldError):
             sub = original.field
