@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "FrameMap",
     "Geodetic",
     "LocalFrame",
     "mission_to_ned",
@@ -116,3 +117,43 @@ class LocalFrame:
     def geodetic_from_mission(self, xyh: ArrayLike) -> Geodetic:
         """Mission (x, y, h) -> geodetic when this frame's origin is the mission's home."""
         return self.geodetic_from_ned(mission_to_ned(xyh))
+
+
+@dataclass(frozen=True, slots=True)
+class FrameMap:
+    """Mission frame (origin ``home``) <-> a vehicle's local NED frame (origin: its EKF origin).
+
+    The exact map goes through geodetic coordinates; over a mission's few km it is
+    affine to well under a millimetre, so it is fitted once from the exact map and
+    then applied as ``ned = R @ xyh + t`` — cheap enough for every setpoint.
+    """
+
+    rotation: FloatArray  # (3, 3): mission xyh -> vehicle NED
+    offset: FloatArray  # (3,)
+
+    @classmethod
+    def between(cls, home: Geodetic, vehicle_origin: Geodetic, span_m: float = 1000.0) -> FrameMap:
+        mission, vehicle = LocalFrame(home), LocalFrame(vehicle_origin)
+
+        def exact(xyh: FloatArray) -> FloatArray:
+            return vehicle.ned_from_geodetic(mission.geodetic_from_mission(xyh))
+
+        t = exact(np.zeros(3))
+        cols = [(exact(span_m * e) - t) / span_m for e in np.eye(3)]
+        return cls(rotation=np.column_stack(cols), offset=t)
+
+    def ned_from_mission(self, xyh: ArrayLike) -> FloatArray:
+        """Mission position(s) (..., 3) -> vehicle local NED."""
+        return np.asarray(xyh, dtype=float) @ self.rotation.T + self.offset
+
+    def mission_from_ned(self, ned: ArrayLike) -> FloatArray:
+        """Vehicle local NED position(s) (..., 3) -> mission (x, y, h)."""
+        return np.linalg.solve(self.rotation, (np.asarray(ned, dtype=float) - self.offset).T).T
+
+    def ned_vector_from_mission(self, vec: ArrayLike) -> FloatArray:
+        """Velocity/acceleration (..., 3) mission -> NED (rotation only)."""
+        return np.asarray(vec, dtype=float) @ self.rotation.T
+
+    def mission_vector_from_ned(self, vec: ArrayLike) -> FloatArray:
+        """Velocity/acceleration (..., 3) NED -> mission (rotation only)."""
+        return np.linalg.solve(self.rotation, np.asarray(vec, dtype=float).T).T

@@ -59,3 +59,16 @@ def test_geodetic_frames_agree_between_origins() -> None:
     other = LocalFrame(home.geodetic_from_mission([100.0, 50.0, 0.0]))
     ned = other.ned_from_geodetic(g)
     assert np.allclose(ned, [400.0, 70.0, -30.0], atol=0.05)
+
+
+def test_frame_map_matches_the_exact_geodetic_path() -> None:
+    from companion.frames import FrameMap
+
+    home = Geodetic(47.397742, 8.545594, 488.0)
+    origin = LocalFrame(home).geodetic_from_mission([-30.0, 12.0, 0.0])  # vehicle spawned away from home
+    fm = FrameMap.between(home, origin)
+    exact = LocalFrame(origin).ned_from_geodetic(LocalFrame(home).geodetic_from_mission([480.0, -60.0, 30.0]))
+    assert np.allclose(fm.ned_from_mission([480.0, -60.0, 30.0]), exact, atol=1e-3)
+    assert np.allclose(fm.mission_from_ned(exact), [480.0, -60.0, 30.0], atol=1e-3)
+    assert np.allclose(fm.mission_vector_from_ned(fm.ned_vector_from_mission([1.0, 2.0, 3.0])), [1.0, 2.0, 3.0])
+    assert fm.ned_vector_from_mission([0.0, 0.0, 1.0])[2] == pytest.approx(-1.0, abs=1e-6)  # h up = -down

@@ -1,0 +1,63 @@
+"""The final setpoint guard and the phase machine."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from companion.mission import load_mission
+from companion.runtime.guard import SetpointGuard
+from companion.runtime.phases import EventLog, Phase, TransitionError
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def guard() -> SetpointGuard:
+    return SetpointGuard.from_mission(load_mission(ROOT / "missions" / "paper-static-jamming.json"))
+
+
+def test_safe_setpoint_passes(guard: SetpointGuard) -> None:
+    assert guard.violation((250.0, 60.0, 30.0), (10.0, 0.0, 0.0), (1.0, 0.0, 0.0)) is None
+
+
+@pytest.mark.parametrize(
+    ("p", "why"),
+    [
+        ((120.0, 5.0, 30.0), "inside obstacle"),  # tower1 axis
+        ((250.0, 60.0, 250.0), "above h_max"),
+        ((250.0, 60.0, 5.0), "below h_min"),
+        ((5000.0, 0.0, 30.0), "outside the mission box"),
+        ((math.nan, 0.0, 30.0), "non-finite"),
+        ((math.inf, 0.0, 30.0), "non-finite"),
+    ],
+)
+def test_unsafe_setpoints_are_named(guard: SetpointGuard, p: tuple[float, float, float], why: str) -> None:
+    reason = guard.violation(p)
+    assert reason is not None and why in reason
+
+
+def test_ground_allowed_only_on_pads(guard: SetpointGuard) -> None:
+    assert guard.violation((0.0, 0.0, 2.0), near_ground_ok=True) is None  # start pad
+    assert guard.violation((500.0, 0.0, 0.0), near_ground_ok=True) is None  # goal pad
+    assert guard.violation((250.0, 60.0, 2.0), near_ground_ok=True) is not None
+
+
+def test_absurd_velocity_rejected(guard: SetpointGuard) -> None:
+    assert guard.violation((250.0, 60.0, 30.0), (100.0, 0.0, 0.0)) is not None
+
+
+def test_phase_machine_records_transitions() -> None:
+    t = [0.0]
+    log = EventLog(lambda: t[0])
+    seen: list[str] = []
+    log.subscribe(lambda ev: seen.append(ev.text))
+    for ph in (Phase.PREFLIGHT, Phase.TAKEOFF, Phase.TRANSIT, Phase.COLLECT, Phase.TRANSIT, Phase.LAND, Phase.DONE):
+        t[0] += 1.0
+        log.enter(ph)
+    assert log.phase is Phase.DONE
+    assert seen[0] == "IDLE -> PREFLIGHT" and len(seen) == 7
+    with pytest.raises(TransitionError):
+        log.enter(Phase.TAKEOFF)
