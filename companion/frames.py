@@ -148,7 +148,7 @@ class FrameMap:
 
     def mission_from_ned(self, ned: ArrayLike) -> FloatArray:
         """Vehicle local NED position(s) (..., 3) -> mission (x, y, h)."""
-        return np.linalg.solve(self.rotation, (np.asarray(ned, dtype=float) - self.offset).T).T
+        return np.asarray(np.linalg.solve(self.rotation, (np.asarray(ned, dtype=float) - self.offset).T).T, float)
 
     def ned_vector_from_mission(self, vec: ArrayLike) -> FloatArray:
         """Velocity/acceleration (..., 3) mission -> NED (rotation only)."""
@@ -156,4 +156,4 @@ class FrameMap:
 
     def mission_vector_from_ned(self, vec: ArrayLike) -> FloatArray:
         """Velocity/acceleration (..., 3) NED -> mission (rotation only)."""
-        return np.linalg.solve(self.rotation, np.asarray(vec, dtype=float).T).T
+        return np.asarray(np.linalg.solve(self.rotation, np.asarray(vec, dtype=float).T).T, dtype=float)

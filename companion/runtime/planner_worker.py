@@ -105,7 +105,8 @@ class PlannerWorker:
         try:
             result, error, ms = await asyncio.wait_for(fut, timeout_s)
         except TimeoutError:
-            return ReplanFailure(f"replan late (> {timeout_s * 1e3:.0f} ms)", (timeout_s or 0.0) * 1e3)
+            late_ms = (timeout_s or 0.0) * 1e3
+            return ReplanFailure(f"replan late (> {late_ms:.0f} ms)", late_ms)
         except concurrent.futures.process.BrokenProcessPool as exc:
             return ReplanFailure(f"planner process died: {exc}", 0.0)
         if result is None:

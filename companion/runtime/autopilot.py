@@ -1,0 +1,180 @@
+"""Autopilot adapters: how PX4 (OFFBOARD) and ArduPilot Copter (GUIDED) are driven.
+
+The adapter is chosen from the autopilot's HEARTBEAT (``autopilot`` field). It
+knows the flavour's mode numbers and its take-off / control hand-over rules;
+the streaming of setpoints itself is the runtime's job.
+
+PX4: custom_mode = main_mode << 16 | sub_mode << 24; OFFBOARD is main mode 6 and
+is only accepted after setpoints have streamed for a while; the climb happens in
+OFFBOARD. ArduPilot Copter: GUIDED is custom mode 4; NAV_TAKEOFF is accepted when
+armed in GUIDED; position targets need no pre-stream.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from companion.errors import CommandRejected, CommandTimeout, VehicleError
+from companion.link.dialect import uavdc as mavlink
+
+__all__ = ["ArduPilotCopter", "Autopilot", "Flavour", "Px4", "VehicleMode", "adapter_for"]
+
+# PX4 main / sub modes (px4_custom_mode.h)
+PX4_MAIN_MANUAL, PX4_MAIN_ALTCTL, PX4_MAIN_POSCTL, PX4_MAIN_AUTO = 1, 2, 3, 4
+PX4_MAIN_ACRO, PX4_MAIN_OFFBOARD, PX4_MAIN_STABILIZED = 5, 6, 7
+PX4_AUTO_READY, PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_MISSION = 1, 2, 3, 4
+PX4_AUTO_RTL, PX4_AUTO_LAND = 5, 6
+
+# ArduPilot Copter modes
+AP_STABILIZE, AP_ALT_HOLD, AP_AUTO, AP_GUIDED, AP_LOITER, AP_RTL = 0, 2, 3, 4, 5, 6
+AP_LAND, AP_POSHOLD, AP_BRAKE = 9, 16, 17
+
+
+class Flavour(enum.StrEnum):
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleMode:
+    """A decoded HEARTBEAT mode: its name and what it means for the companion."""
+
+    name: str
+    ours: bool  # the mode in which the autopilot follows our setpoints (OFFBOARD / GUIDED)
+    failsafe_hold: bool  # the autopilot's own hold after losing our setpoints (we may take back control)
+    armed: bool
+
+
+class Commander(Protocol):
+    """What an adapter needs from the link (MavConnection satisfies it)."""
+
+    async def command_long(self, target: tuple[int, int], command: int, params: Any = (), *,
+                           timeout_s: float = 1.0, retries: int = 3) -> Any: ...
+
+
+class Autopilot(Protocol):
+    @property
+    def flavour(self) -> Flavour: ...
+    @property
+    def needs_setpoint_prestream(self) -> bool: ...
+    @property
+    def climbs_with_setpoints(self) -> bool: ...
+
+    def decode_mode(self, heartbeat: Any) -> VehicleMode: ...
+    async def enter_control_mode(self, link: Commander) -> None: ...
+    async def arm(self, link: Commander) -> None: ...
+    async def takeoff(self, link: Commander, height_m: float) -> None: ...
+    async def land(self, link: Commander) -> None: ...
+    async def rtl(self, link: Commander) -> None: ...
+    async def hold(self, link: Commander) -> None: ...
+
+
+async def _command(link: Commander, target: tuple[int, int], cmd: int, params: list[float], what: str,
+                   timeout_s: float = 1.0, retries: int = 3) -> None:
+    try:
+        await link.command_long(target, cmd, params, timeout_s=timeout_s, retries=retries)
+    except (CommandRejected, CommandTimeout) as exc:
+        raise VehicleError(f"{what}: {exc}") from exc
+
+
+@dataclass(frozen=True, slots=True)
+class Px4:
+    target: tuple[int, int]
+    flavour: Flavour = Flavour.PX4
+    needs_setpoint_prestream: bool = True
+    climbs_with_setpoints: bool = True
+
+    def decode_mode(self, hb: Any) -> VehicleMode:
+        armed = bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        main = (hb.custom_mode >> 16) & 0xFF
+        sub = (hb.custom_mode >> 24) & 0xFF
+        names = {PX4_MAIN_MANUAL: "MANUAL", PX4_MAIN_ALTCTL: "ALTCTL", PX4_MAIN_POSCTL: "POSCTL",
+                 PX4_MAIN_ACRO: "ACRO", PX4_MAIN_OFFBOARD: "OFFBOARD", PX4_MAIN_STABILIZED: "STABILIZED"}
+        auto = {PX4_AUTO_READY: "AUTO.READY", PX4_AUTO_TAKEOFF: "AUTO.TAKEOFF", PX4_AUTO_LOITER: "AUTO.LOITER",
+                PX4_AUTO_MISSION: "AUTO.MISSION", PX4_AUTO_RTL: "AUTO.RTL", PX4_AUTO_LAND: "AUTO.LAND"}
+        name = auto.get(sub, f"AUTO.{sub}") if main == PX4_MAIN_AUTO else names.get(main, f"MODE{main}")
+        return VehicleMode(name=name, ours=main == PX4_MAIN_OFFBOARD,
+                           failsafe_hold=main == PX4_MAIN_AUTO and sub == PX4_AUTO_LOITER, armed=armed)
+
+    async def _set_mode(self, link: Commander, main: int, sub: int, what: str) -> None:
+        await _command(link, self.target, mavlink.MAV_CMD_DO_SET_MODE,
+                       [float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)], what)
+
+    async def enter_control_mode(self, link: Commander) -> None:
+        await self._set_mode(link, PX4_MAIN_OFFBOARD, 0, "switch to OFFBOARD")
+
+    async def arm(self, link: Commander) -> None:
+        await _command(link, self.target, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "arm")
+
+    async def takeoff(self, link: Commander, height_m: float) -> None:
+        """PX4 climbs in OFFBOARD on our setpoints; nothing to command."""
+
+    async def land(self, link: Commander) -> None:
+        await _command(link, self.target, mavlink.MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, float("nan")], "land")
+
+    async def rtl(self, link: Commander) -> None:
+        await _command(link, self.target, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, [], "return to launch")
+
+    async def hold(self, link: Commander) -> None:
+        await self._set_mode(link, PX4_MAIN_AUTO, PX4_AUTO_LOITER, "switch to Hold")
+
+
+@dataclass(frozen=True, slots=True)
+class ArduPilotCopter:
+    target: tuple[int, int]
+    flavour: Flavour = Flavour.ARDUPILOT
+    needs_setpoint_prestream: bool = False
+    climbs_with_setpoints: bool = False
+
+    def decode_mode(self, hb: Any) -> VehicleMode:
+        armed = bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        names = {AP_STABILIZE: "STABILIZE", AP_ALT_HOLD: "ALT_HOLD", AP_AUTO: "AUTO", AP_GUIDED: "GUIDED",
+                 AP_LOITER: "LOITER", AP_RTL: "RTL", AP_LAND: "LAND", AP_POSHOLD: "POSHOLD", AP_BRAKE: "BRAKE"}
+        mode = int(hb.custom_mode)
+        return VehicleMode(name=names.get(mode, f"MODE{mode}"), ours=mode == AP_GUIDED, failsafe_hold=False,
+                           armed=armed)
+
+    async def _set_mode(self, link: Commander, mode: int, what: str) -> None:
+        await _command(link, self.target, mavlink.MAV_CMD_DO_SET_MODE,
+                       [float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode)], what)
+
+    async def enter_control_mode(self, link: Commander) -> None:
+        await self._set_mode(link, AP_GUIDED, "switch to GUIDED")
+
+    async def arm(self, link: Commander) -> None:
+        await _command(link, self.target, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "arm")
+
+    async def takeoff(self, link: Commander, height_m: float) -> None:
+        await _command(link, self.target, mavlink.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, float("nan"), 0, 0, height_m],
+                       "take off")
+
+    async def land(self, link: Commander) -> None:
+        await self._set_mode(link, AP_LAND, "switch to LAND")
+
+    async def rtl(self, link: Commander) -> None:
+        await self._set_mode(link, AP_RTL, "switch to RTL")
+
+    async def hold(self, link: Commander) -> None:
+        await self._set_mode(link, AP_LOITER, "switch to LOITER")
+
+
+def adapter_for(heartbeat: Any, target: tuple[int, int]) -> Autopilot:
+    """The adapter for the autopilot that sent ``heartbeat``; VehicleError for one we cannot fly."""
+    if heartbeat.autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        return Px4(target)
+    if heartbeat.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return ArduPilotCopter(target)
+    raise VehicleError(f"unsupported autopilot type {heartbeat.autopilot} (PX4 and ArduPilot Copter are supported)")
+
+
+async def sleep_until(predicate: Any, timeout_s: float, poll_s: float = 0.05, what: str = "condition") -> None:
+    """Poll ``predicate()`` until true; VehicleError after ``timeout_s``."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while not predicate():
+        if loop.time() > deadline:
+            raise VehicleError(f"timed out after {timeout_s:g} s waiting for {what}")
+        await asyncio.sleep(poll_s)

@@ -1,0 +1,190 @@
+"""The setpoint stream: SET_POSITION_TARGET_LOCAL_NED at a steady rate, never waiting for the planner.
+
+The streamer evaluates whatever *source* is current (a trajectory's B-spline or
+a hold point) at the runtime clock's time, passes the result through the final
+guard, converts mission frame -> the vehicle's local NED (one place:
+:class:`companion.frames.FrameMap`) and sends position + velocity +
+acceleration with yaw along the velocity (type_mask 2048: ignore yaw rate,
+spec §4). Swapping the source is an attribute assignment on the event loop, so
+a new trajectory takes effect on the next tick with no jump (the planner starts
+each trajectory from the state the old one commands at its start time).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from companion.frames import FrameMap
+from companion.link.dialect import uavdc as mavlink
+from companion.runtime.guard import SetpointGuard
+
+__all__ = ["TYPE_MASK_POS_VEL_ACC_YAW", "HoldSource", "SetpointSource", "SetpointStreamer", "SplineSource"]
+
+# Spec §4: position + velocity + acceleration with yaw; ignore yaw rate (bit 11).
+TYPE_MASK_POS_VEL_ACC_YAW = 2048
+
+Vec3 = tuple[float, float, float]
+
+
+class Spline(Protocol):
+    def evaluate(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]: ...
+
+
+class SetpointSource(Protocol):
+    @property
+    def near_ground_ok(self) -> bool: ...
+
+    def at(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]: ...
+
+
+@dataclass(frozen=True, slots=True)
+class SplineSource:
+    """A planned trajectory (mission frame); ``plan_id`` ties setpoints to the planner log."""
+
+    spline: Spline
+    plan_id: int = 0
+    near_ground_ok: bool = False
+
+    def at(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]:
+        return self.spline.evaluate(t_s)
+
+
+@dataclass(frozen=True, slots=True)
+class HoldSource:
+    """Hold a point with zero velocity and acceleration."""
+
+    p: Vec3
+    near_ground_ok: bool = False
+
+    def at(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]:
+        return self.p, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+
+
+@dataclass(slots=True)
+class Commanded:
+    """The last setpoint sent (mission frame), for the replanner's start state."""
+
+    t_s: float
+    p: Vec3
+    v: Vec3
+    a: Vec3
+    yaw_rad: float
+
+
+class Sender(Protocol):
+    @property
+    def mav(self) -> Any: ...
+    async def send(self, msg: Any) -> None: ...
+
+
+class SetpointStreamer:
+    """Streams the current source at ``rate_hz`` of runtime time (``time_scale`` x faster in wall time).
+
+    ``clock`` returns runtime seconds (vehicle time); ``boot_ms`` returns the
+    time_boot_ms to stamp. ``on_guard`` is told why a setpoint was refused (the
+    runtime decides what to do; the streamer holds the last safe point meanwhile).
+    """
+
+    def __init__(
+        self,
+        link: Sender,
+        target: tuple[int, int],
+        guard: SetpointGuard,
+        frame_map: FrameMap,
+        *,
+        clock: Callable[[], float],
+        boot_ms: Callable[[], int],
+        rate_hz: float,
+        time_scale: float = 1.0,
+        on_guard: Callable[[str], None] | None = None,
+        interval_window: int = 200_000,
+    ) -> None:
+        self._link = link
+        self._target = target
+        self._guard = guard
+        self.frame_map = frame_map
+        self._clock = clock
+        self._boot_ms = boot_ms
+        self._period_wall_s = 1.0 / (rate_hz * time_scale)
+        self._on_guard = on_guard
+        self.source: SetpointSource | None = None
+        self.enabled = False
+        self.commanded: Commanded | None = None
+        self.sent = 0
+        self.refused = 0
+        self.intervals_ms: deque[float] = deque(maxlen=interval_window)  # wall-clock gaps between sends
+        self._last_send_wall: float | None = None
+        self._yaw = 0.0
+
+    def set_source(self, source: SetpointSource) -> None:
+        self.source = source
+
+    async def run(self) -> None:
+        """The stream loop: absolute deadlines so the rate does not drift; skips ticks it missed."""
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            if self.enabled and self.source is not None:
+                await self._tick(loop.time())
+            next_t += self._period_wall_s
+            now = loop.time()
+            if next_t < now:  # late (a long GC pause or an overloaded machine): resynchronise, no burst
+                next_t = now + self._period_wall_s
+            await asyncio.sleep(next_t - now)
+
+    async def _tick(self, wall_s: float) -> None:
+        assert self.source is not None
+        t = self._clock()
+        try:
+            p, v, a = self.source.at(t)
+        except Exception as exc:  # a broken source must not stop the stream: hold instead
+            self._refuse(f"setpoint source failed: {exc}")
+            return
+        reason = self._guard.violation(p, v, a, near_ground_ok=self.source.near_ground_ok)
+        if reason is not None:
+            self._refuse(reason)
+            return
+        await self._send(t, p, v, a, wall_s)
+
+    def _refuse(self, reason: str) -> None:
+        self.refused += 1
+        last = self.commanded
+        # Hold the last point that passed the guard, so the vehicle stops rather than flies on.
+        ground_ok = self.source.near_ground_ok if self.source is not None else False
+        self.source = HoldSource(last.p, near_ground_ok=ground_ok) if last is not None else None
+        if self._on_guard is not None:
+            self._on_guard(reason)
+
+    async def _send(self, t: float, p: Vec3, v: Vec3, a: Vec3, wall_s: float) -> None:
+        if math.hypot(v[0], v[1]) > 1.0:
+            self._yaw = math.atan2(v[1], v[0])  # yaw along the horizontal velocity (north = 0, east = +pi/2)
+        ned = self.frame_map.ned_from_mission(p)
+        vn = self.frame_map.ned_vector_from_mission(v)
+        an = self.frame_map.ned_vector_from_mission(a)
+        msg = self._link.mav.set_position_target_local_ned_encode(
+            self._boot_ms() & 0xFFFFFFFF, self._target[0], self._target[1], mavlink.MAV_FRAME_LOCAL_NED,
+            TYPE_MASK_POS_VEL_ACC_YAW,
+            float(ned[0]), float(ned[1]), float(ned[2]),
+            float(vn[0]), float(vn[1]), float(vn[2]),
+            float(an[0]), float(an[1]), float(an[2]),
+            self._yaw, 0.0,
+        )
+        await self._link.send(msg)
+        self.sent += 1
+        if self._last_send_wall is not None:
+            self.intervals_ms.append((wall_s - self._last_send_wall) * 1e3)
+        self._last_send_wall = wall_s
+        self.commanded = Commanded(t, p, v, a, self._yaw)
+
+    def interval_stats_ms(self) -> dict[str, float]:
+        if not self.intervals_ms:
+            return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+        arr = np.fromiter(self.intervals_ms, dtype=float)
+        return {"p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99)), "max": float(arr.max())}
