@@ -1,0 +1,714 @@
+"""The simulated vehicle as a message machine: MAVLink messages in, MAVLink messages out.
+
+:class:`SimCore` owns the autopilot, the payloads and the telemetry streams and
+advances in fixed steps of simulated time; it does no I/O and reads no clock,
+so a run is reproducible from the mission, the seed and the input sequence.
+The UDP server (:mod:`sitl.server`) wraps it with sockets, a clock and faults.
+
+Frames: the vehicle's LOCAL_POSITION_NED origin is its spawn point on the
+ground below mission ``start`` (as PX4/ArduPilot SITL), reported by
+GPS_GLOBAL_ORIGIN and HOME_POSITION; the mission frame is anchored at ``home``.
+Both are tangent planes of the WGS-84 ellipsoid, related through geodetic
+coordinates by :class:`companion.frames.LocalFrame`.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.frames import Geodetic, LocalFrame, mission_to_ned, ned_to_mission
+from companion.link.dialect import uavdc as mavlink
+from companion.mission import Mission
+from sitl.dynamics import ControllerGains
+from sitl.flavours import Behaviour, Flavour, flavour_for
+from sitl.payloads import BEARING_COMPONENT, RADIO_COMPONENT, Outgoing, Payloads, payload_heartbeat
+from sitl.vehicle import Autopilot, AutopilotParams, Setpoint
+
+__all__ = ["AUTOPILOT_COMPONENT", "SYSTEM_ID", "SimCore", "Truth"]
+
+FloatArray = NDArray[np.float64]
+SYSTEM_ID = 1
+AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
+PHYSICS_DT_S = 0.01
+
+# Sensors every healthy multicopter reports; MAVSDK reads GPS (global/local position ok), gyro,
+# accel, mag and the PREARM_CHECK health bit (is_armable).
+_SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_AHRS
+    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+)
+_CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+# type_mask bits of SET_POSITION_TARGET_*.
+_IGNORE_POS = 0b111
+_IGNORE_VEL = 0b111 << 3
+_IGNORE_ACC = 0b111 << 6
+_IGNORE_YAW = 1 << 10
+
+
+@dataclass(frozen=True)
+class Truth:
+    """A snapshot of the ground truth (what tests and review compare against)."""
+
+    t_s: float
+    position_ned: tuple[float, float, float]  # vehicle local frame
+    velocity_ned: tuple[float, float, float]
+    position_xyh: tuple[float, float, float]  # mission frame
+    mode: str
+    armed: bool
+    in_air: bool
+    landed_state: int
+    bits: tuple[int, ...]
+    jammers_xy: tuple[tuple[float, float], ...]
+    counters: dict[str, int]
+
+
+@dataclass
+class _Stream:
+    msg_id: int
+    component: int
+    default_hz: float
+    build: Callable[[], list[mavlink.MAVLink_message]]
+    hz: float = 0.0
+    next_t: float = 0.0
+
+
+@dataclass
+class _Params:
+    """The parameter table (names as PX4/ArduPilot; a few, enough for GCS/MAVSDK connect)."""
+
+    values: dict[str, tuple[float, int]] = field(default_factory=dict)
+
+    def names(self) -> list[str]:
+        return list(self.values)
+
+
+def _vec(x: float, y: float, z: float) -> FloatArray:
+    return np.array([x, y, z], dtype=float)
+
+
+class SimCore:
+    """The whole simulated system 1: autopilot (component 1), bearing sensor (158), radio (159)."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        *,
+        autopilot: str = "px4",
+        seed: int | None = None,
+        heartbeat_period_s: float = 1.0,
+        position_noise_m: float = 0.0,
+        params: AutopilotParams | None = None,
+    ) -> None:
+        self.mission = mission
+        self.flavour: Flavour = flavour_for(autopilot)
+        sim = mission.sim
+        seed = (sim.seed if sim is not None else 0) if seed is None else seed
+        ss = np.random.SeedSequence(seed)
+        radio_ss, bearing_ss, noise_ss, self.fault_seed = ss.spawn(4)
+        self.payloads = Payloads(mission, np.random.default_rng(radio_ss), np.random.default_rng(bearing_ss))
+        self._noise_rng = np.random.default_rng(noise_ss)
+        self.position_noise_m = position_noise_m
+        v = mission.vehicle
+        ap_params = params or AutopilotParams(takeoff_alt_m=mission.takeoff_h_m)
+        self.ap = Autopilot(
+            self.flavour, v_max_mps=v.v_max_mps, a_max_mps2=v.a_max_mps2, params=ap_params, gains=ControllerGains()
+        )
+        self.t_s = 0.0
+        self.dt_s = PHYSICS_DT_S
+        self.counters: dict[str, int] = {}
+        # Frames: mission (home) and the vehicle's own (spawn point below start).
+        self.home_frame = LocalFrame(Geodetic(mission.home.lat_deg, mission.home.lon_deg, mission.home.alt_m))
+        self.spawn = self.home_frame.geodetic_from_mission([mission.start[0], mission.start[1], 0.0])
+        self.vehicle_frame = LocalFrame(self.spawn)
+        self._ned_to_mission_affine()
+        self.wind_ned = mission_to_ned(sim.wind_mps if sim is not None else (0.0, 0.0, 0.0))
+        self.gps_offset_xyh = np.zeros(3)  # set by the fault layer during a GPS glitch
+        self._battery_pct = 100.0
+        self._params = self._make_params()
+        self._streams: dict[int, _Stream] = {}
+        self._make_streams(heartbeat_period_s)
+        self._pending: list[Outgoing] = []
+
+    # -- frames ------------------------------------------------------------------
+
+    def _ned_to_mission_affine(self) -> None:
+        """Vehicle NED -> mission NED is a rigid map (both are ECEF rigid maps); fit it exactly."""
+        o = self.home_frame.ned_from_geodetic(self.vehicle_frame.geodetic_from_ned([0.0, 0.0, 0.0]))
+        cols = []
+        for e in np.eye(3) * 100.0:
+            cols.append((self.home_frame.ned_from_geodetic(self.vehicle_frame.geodetic_from_ned(e)) - o) / 100.0)
+        self._rot = np.column_stack(cols)
+        self._origin = o
+
+    def mission_from_ned(self, ned: ArrayLike) -> FloatArray:
+        return ned_to_mission(self._rot @ np.asarray(ned, dtype=float) + self._origin)
+
+    def ned_from_mission(self, xyh: ArrayLike) -> FloatArray:
+        return np.asarray(self._rot.T @ (mission_to_ned(xyh) - self._origin), dtype=float)
+
+    # -- counters --------------------------------------------------------------------
+
+    def count(self, name: str, n: int = 1) -> None:
+        self.counters[name] = self.counters.get(name, 0) + n
+
+    # -- params ----------------------------------------------------------------------
+
+    def _make_params(self) -> _Params:
+        p = self.ap.params
+        real, i32 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
+        v = self.mission.vehicle
+        if self.flavour.name == "px4":
+            values = {
+                "COM_OF_LOSS_T": (p.offboard_loss_s, real),
+                "COM_DISARM_LAND": (p.disarm_land_s, real),
+                "MIS_TAKEOFF_ALT": (self.ap.takeoff_alt_m, real),
+                "RTL_RETURN_ALT": (self.ap.rtl_alt_m, real),
+                "MPC_XY_VEL_MAX": (v.v_max_mps, real),
+                "MPC_ACC_HOR": (v.a_max_mps2, real),
+                "MPC_LAND_SPEED": (p.land_speed_mps, real),
+                "NAV_DLL_ACT": (0.0, i32),
+                "COM_RCL_EXCEPT": (4.0, i32),
+                "SYS_AUTOSTART": (10015.0, i32),
+            }
+        else:
+            values = {
+                "GUID_TIMEOUT": (p.guided_timeout_s, real),
+                "RTL_ALT": (self.ap.rtl_alt_m * 100.0, real),
+                "WPNAV_SPEED": (v.v_max_mps * 100.0, real),
+                "WPNAV_ACCEL": (v.a_max_mps2 * 100.0, real),
+                "LAND_SPEED": (p.land_speed_mps * 100.0, real),
+                "DISARM_DELAY": (10.0, i32),
+                "SYSID_THISMAV": (1.0, i32),
+            }
+        return _Params(values)
+
+    def _apply_param(self, name: str, value: float) -> None:
+        if name == "MIS_TAKEOFF_ALT":
+            self.ap.takeoff_alt_m = value
+        elif name == "RTL_RETURN_ALT":
+            self.ap.rtl_alt_m = value
+        elif name == "RTL_ALT":
+            self.ap.rtl_alt_m = value / 100.0
+        elif name in ("COM_OF_LOSS_T", "GUID_TIMEOUT", "COM_DISARM_LAND"):
+            field_name = {
+                "COM_OF_LOSS_T": "offboard_loss_s",
+                "GUID_TIMEOUT": "guided_timeout_s",
+                "COM_DISARM_LAND": "disarm_land_s",
+            }[name]
+            self.ap.params = _replace(self.ap.params, field_name, value)
+
+    def _param_value_msg(self, name: str) -> mavlink.MAVLink_message:
+        names = self._params.names()
+        value, ptype = self._params.values[name]
+        wire = value
+        if ptype == mavlink.MAV_PARAM_TYPE_INT32 and self.flavour.name == "px4":
+            # PX4 sends integer parameters byte-wise in the float field.
+            wire = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return mavlink.MAVLink_param_value_message(name.encode(), wire, ptype, len(names), names.index(name))
+
+    # -- telemetry streams -------------------------------------------------------------
+
+    def _make_streams(self, heartbeat_period_s: float) -> None:
+        hb = 1.0 / heartbeat_period_s
+        table: list[tuple[int, int, float, Callable[[], list[mavlink.MAVLink_message]]]] = [
+            (mavlink.MAVLINK_MSG_ID_HEARTBEAT, AUTOPILOT_COMPONENT, hb, self._heartbeat),
+            (mavlink.MAVLINK_MSG_ID_SYS_STATUS, AUTOPILOT_COMPONENT, 2.0, self._sys_status),
+            (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, AUTOPILOT_COMPONENT, 2.0, self._extended_sys_state),
+            (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, AUTOPILOT_COMPONENT, 30.0, self._global_position_int),
+            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, AUTOPILOT_COMPONENT, 30.0, self._local_position_ned),
+            (mavlink.MAVLINK_MSG_ID_ATTITUDE, AUTOPILOT_COMPONENT, 30.0, self._attitude),
+            (mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, AUTOPILOT_COMPONENT, 1.0, self._battery_status),
+            (mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, AUTOPILOT_COMPONENT, 1.0, self._system_time),
+            (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, AUTOPILOT_COMPONENT, 5.0, self._gps_raw_int),
+            (mavlink.MAVLINK_MSG_ID_HOME_POSITION, AUTOPILOT_COMPONENT, 0.5, self._home_position),
+            (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, AUTOPILOT_COMPONENT, 0.5, self._gps_global_origin),
+        ]
+        for msg_id, comp, hz, build in table:
+            self._streams[msg_id] = _Stream(msg_id, comp, hz, build, hz, 0.0)
+        self._payload_hb = _Stream(0, 0, hb, lambda: [payload_heartbeat()], hb, 0.0)
+
+    def stream_hz(self, msg_id: int) -> float:
+        if msg_id == mavlink.MAVLINK_MSG_ID_SENSOR_LINK:
+            return self.payloads.link_hz
+        if msg_id == mavlink.MAVLINK_MSG_ID_JAMMER_BEARING:
+            return self.payloads.bearing_hz
+        s = self._streams.get(msg_id)
+        return 0.0 if s is None else s.hz
+
+    def set_message_interval(self, msg_id: int, interval_us: float) -> int:
+        """SET_MESSAGE_INTERVAL semantics: -1 disables, 0 restores the default, else the period in µs."""
+        sim = self.mission.sim
+        defaults = {
+            mavlink.MAVLINK_MSG_ID_SENSOR_LINK: 10.0,
+            mavlink.MAVLINK_MSG_ID_JAMMER_BEARING: sim.bearing_hz if sim is not None else 5.0,
+        }
+        if msg_id in defaults:
+            default = defaults[msg_id]
+        elif msg_id in self._streams:
+            default = self._streams[msg_id].default_hz
+        else:
+            return mavlink.MAV_RESULT_DENIED
+        if interval_us < 0:
+            hz = 0.0
+        elif interval_us == 0:
+            hz = default
+        else:
+            hz = min(1e6 / interval_us, 1000.0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_SENSOR_LINK:
+            self.payloads.set_link_hz(hz)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_JAMMER_BEARING:
+            self.payloads.set_bearing_hz(hz)
+        else:
+            self._streams[msg_id].hz = hz
+            self._streams[msg_id].next_t = self.t_s
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    # -- reported state ------------------------------------------------------------------
+
+    def reported_ned(self) -> FloatArray:
+        """What the autopilot reports: truth + GPS glitch offset + optional noise."""
+        p = self.ap.body.position_ned.copy()
+        if np.any(self.gps_offset_xyh):
+            p = p + self._rot.T @ mission_to_ned(self.gps_offset_xyh)
+        if self.position_noise_m > 0:
+            p = p + self._noise_rng.normal(0.0, self.position_noise_m, 3)
+        return p
+
+    def _time_boot_ms(self) -> int:
+        return round(self.t_s * 1000.0) & 0xFFFFFFFF
+
+    def _geodetic_ints(self, ned: FloatArray) -> tuple[int, int, int]:
+        g = self.vehicle_frame.geodetic_from_ned(ned)
+        return round(g.lat_deg * 1e7), round(g.lon_deg * 1e7), round(g.alt_m * 1000.0)
+
+    def _heartbeat(self) -> list[mavlink.MAVLink_message]:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        b = self.ap.behaviour
+        if b in (
+            Behaviour.HOLD,
+            Behaviour.TAKEOFF,
+            Behaviour.LAND,
+            Behaviour.RTL,
+            Behaviour.OFFBOARD,
+            Behaviour.GUIDED,
+        ):
+            base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        if b in (Behaviour.HOLD, Behaviour.TAKEOFF, Behaviour.LAND, Behaviour.RTL):
+            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+        if self.ap.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if not self.ap.healthy():
+            state = mavlink.MAV_STATE_BOOT if self.t_s < self.ap.params.health_delay_s else mavlink.MAV_STATE_CRITICAL
+        else:
+            state = mavlink.MAV_STATE_ACTIVE if self.ap.armed else mavlink.MAV_STATE_STANDBY
+        return [
+            mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_QUADROTOR, self.flavour.autopilot, base, self.ap.custom_mode, state, 3
+            )
+        ]
+
+    def _sys_status(self) -> list[mavlink.MAVLink_message]:
+        health = _SENSORS | (mavlink.MAV_SYS_STATUS_PREARM_CHECK if self.ap.healthy() else 0)
+        if not self.ap.healthy():
+            health &= ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
+        present = _SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        mv = int(self._voltage_v() * 1000)
+        return [
+            mavlink.MAVLink_sys_status_message(
+                present,
+                present,
+                health,
+                200,
+                mv,
+                1000 if self.ap.armed else 50,
+                int(self._battery_pct),
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        ]
+
+    def _voltage_v(self) -> float:
+        return 4 * (3.6 + 0.6 * self._battery_pct / 100.0)
+
+    def _extended_sys_state(self) -> list[mavlink.MAVLink_message]:
+        return [mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_MC, self.ap.landed_state)]
+
+    def _global_position_int(self) -> list[mavlink.MAVLink_message]:
+        ned = self.reported_ned()
+        lat, lon, alt = self._geodetic_ints(ned)
+        v = self.ap.body.velocity_ned
+        hdg = round(math.degrees(self.ap.body.yaw_rad) % 360.0 * 100) % 36000
+        return [
+            mavlink.MAVLink_global_position_int_message(
+                self._time_boot_ms(),
+                lat,
+                lon,
+                alt,
+                round(-ned[2] * 1000.0),
+                round(v[0] * 100),
+                round(v[1] * 100),
+                round(v[2] * 100),
+                hdg,
+            )
+        ]
+
+    def _local_position_ned(self) -> list[mavlink.MAVLink_message]:
+        p = self.reported_ned()
+        v = self.ap.body.velocity_ned
+        return [
+            mavlink.MAVLink_local_position_ned_message(
+                self._time_boot_ms(), float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2])
+            )
+        ]
+
+    def _attitude(self) -> list[mavlink.MAVLink_message]:
+        # Tilt of a multicopter producing the horizontal acceleration (body frame from yaw).
+        a = self.ap.body.accel_ned
+        yaw = self.ap.body.yaw_rad
+        c, s = math.cos(yaw), math.sin(yaw)
+        a_fwd = c * a[0] + s * a[1]
+        a_right = -s * a[0] + c * a[1]
+        pitch = -math.atan2(a_fwd, 9.81)
+        roll = math.atan2(a_right, 9.81)
+        return [mavlink.MAVLink_attitude_message(self._time_boot_ms(), roll, pitch, _wrap_pi(yaw), 0.0, 0.0, 0.0)]
+
+    def _battery_status(self) -> list[mavlink.MAVLink_message]:
+        cells = [int(self._voltage_v() * 1000 / 4)] * 4 + [65535] * 6
+        return [
+            mavlink.MAVLink_battery_status_message(
+                0,
+                mavlink.MAV_BATTERY_FUNCTION_ALL,
+                mavlink.MAV_BATTERY_TYPE_LIPO,
+                32767,
+                cells,
+                1000 if self.ap.armed else 50,
+                int((100.0 - self._battery_pct) * 50),
+                -1,
+                int(self._battery_pct),
+            )
+        ]
+
+    def _system_time(self) -> list[mavlink.MAVLink_message]:
+        return [mavlink.MAVLink_system_time_message(int(self.unix_epoch_s * 1e6), self._time_boot_ms())]
+
+    unix_epoch_s: float = 1.7e9
+
+    def _gps_raw_int(self) -> list[mavlink.MAVLink_message]:
+        ned = self.reported_ned()
+        lat, lon, alt = self._geodetic_ints(ned)
+        v = self.ap.body.velocity_ned
+        speed = math.hypot(v[0], v[1])
+        cog = round(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100) % 36000 if speed > 0.1 else 65535
+        fix = mavlink.GPS_FIX_TYPE_3D_FIX if self.ap.healthy() else mavlink.GPS_FIX_TYPE_NO_FIX
+        return [
+            mavlink.MAVLink_gps_raw_int_message(
+                int(self.t_s * 1e6), fix, lat, lon, alt, 80, 120, int(speed * 100), cog, 14
+            )
+        ]
+
+    def _home_position(self) -> list[mavlink.MAVLink_message]:
+        g = self.spawn
+        return [
+            mavlink.MAVLink_home_position_message(
+                round(g.lat_deg * 1e7),
+                round(g.lon_deg * 1e7),
+                round(g.alt_m * 1000),
+                0.0,
+                0.0,
+                0.0,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                int(self.t_s * 1e6),
+            )
+        ]
+
+    def _gps_global_origin(self) -> list[mavlink.MAVLink_message]:
+        g = self.spawn
+        return [
+            mavlink.MAVLink_gps_global_origin_message(
+                round(g.lat_deg * 1e7), round(g.lon_deg * 1e7), round(g.alt_m * 1000), int(self.t_s * 1e6)
+            )
+        ]
+
+    def _autopilot_version(self) -> mavlink.MAVLink_message:
+        sw = (1 << 24) | (15 << 16) | (0 << 8) | 255 if self.flavour.name == "px4" else (4 << 24) | (5 << 16) | 255
+        return mavlink.MAVLink_autopilot_version_message(
+            _CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5541_5644_4353_4954
+        )
+
+    # -- time --------------------------------------------------------------------------
+
+    def advance_to(self, t_s: float) -> list[Outgoing]:
+        """Run fixed physics steps until simulated time reaches ``t_s``; returns the messages due."""
+        out = self._pending
+        self._pending = []
+        while self.t_s + self.dt_s <= t_s + 1e-9:
+            self.ap.step(self.t_s, self.dt_s, self.wind_ned)
+            self.t_s = round(self.t_s + self.dt_s, 9)
+            if self.ap.armed:
+                self._battery_pct = max(0.0, self._battery_pct - 0.02 * self.dt_s)
+            out.extend(self._due())
+        return out
+
+    def _due(self) -> list[Outgoing]:
+        out: list[Outgoing] = []
+        t = self.t_s
+        for s in self._streams.values():
+            if s.hz > 0 and t + 1e-9 >= s.next_t:
+                out.extend(Outgoing(s.component, m) for m in s.build())
+                s.next_t = _next_due(s.next_t, 1.0 / s.hz, t)
+        hb = self._payload_hb
+        if t + 1e-9 >= hb.next_t:
+            out.append(Outgoing(BEARING_COMPONENT, payload_heartbeat()))
+            out.append(Outgoing(RADIO_COMPONENT, payload_heartbeat()))
+            hb.next_t = _next_due(hb.next_t, 1.0 / hb.hz, t)
+        out.extend(self.payloads.due(t, self.position_xyh()))
+        return out
+
+    def position_xyh(self) -> FloatArray:
+        """True position in the mission frame."""
+        return self.mission_from_ned(self.ap.body.position_ned)
+
+    def truth(self, counters: dict[str, int] | None = None) -> Truth:
+        b = self.ap.body
+        xyh = self.position_xyh()
+        jam = self.payloads.jammers.position_xy(self.t_s)
+        return Truth(
+            t_s=self.t_s,
+            position_ned=(float(b.position_ned[0]), float(b.position_ned[1]), float(b.position_ned[2])),
+            velocity_ned=(float(b.velocity_ned[0]), float(b.velocity_ned[1]), float(b.velocity_ned[2])),
+            position_xyh=(float(xyh[0]), float(xyh[1]), float(xyh[2])),
+            mode=self.ap.mode_name,
+            armed=self.ap.armed,
+            in_air=self.ap.in_air,
+            landed_state=self.ap.landed_state,
+            bits=tuple(self.payloads.radio.bits),
+            jammers_xy=tuple((float(x), float(y)) for x, y in jam),
+            counters=dict(counters if counters is not None else self.counters),
+        )
+
+    # -- input ---------------------------------------------------------------------------
+
+    def handle(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        """Process one received message (already addressed to us); returns immediate replies."""
+        name = msg.get_type()
+        handler = _HANDLERS.get(name)
+        if handler is None:
+            self.count("ignored_messages")
+            return []
+        self.count(f"rx_{name.lower()}")
+        return handler(self, msg, src)
+
+    def _on_heartbeat(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        return []
+
+    def _on_command(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        comp = (
+            msg.target_component
+            if msg.target_component in (AUTOPILOT_COMPONENT, BEARING_COMPONENT, RADIO_COMPONENT)
+            else AUTOPILOT_COMPONENT
+        )
+        if msg.get_type() == "COMMAND_INT":
+            params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z]
+        else:
+            params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+        result, extra = self._command(int(msg.command), params, comp)
+        ack = mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, src[0], src[1])
+        return [Outgoing(comp, ack), *extra]
+
+    def _command(self, cmd: int, p: list[float], comp: int) -> tuple[int, list[Outgoing]]:
+        t = self.t_s
+        m = mavlink
+        if comp != AUTOPILOT_COMPONENT and cmd not in (m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAV_CMD_REQUEST_MESSAGE):
+            return m.MAV_RESULT_UNSUPPORTED, []
+        if cmd == m.MAV_CMD_COMPONENT_ARM_DISARM:
+            return self.ap.arm(p[0] > 0.5, t, force=_int(p[1]) == 21196), []
+        if cmd == m.MAV_CMD_DO_SET_MODE:
+            if not _int(p[0]) & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return m.MAV_RESULT_DENIED, []
+            return self.ap.set_mode(self.flavour.decode_set_mode(p[0], p[1], p[2]), t), []
+        if cmd == m.MAV_CMD_NAV_TAKEOFF:
+            alt = p[6]
+            if self.flavour.name == "px4" and math.isfinite(alt):
+                alt = alt - self.spawn.alt_m  # PX4's param7 is AMSL
+            return self.ap.takeoff(alt if math.isfinite(alt) else None, t), []
+        if cmd == m.MAV_CMD_NAV_LAND:
+            return self.ap.land(t), []
+        if cmd == m.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return self.ap.rtl(t), []
+        if cmd == m.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self.set_message_interval(_int(p[0]), p[1] if math.isfinite(p[1]) else 0.0), []
+        if cmd == m.MAV_CMD_REQUEST_MESSAGE:
+            return self._request_message(_int(p[0]), comp)
+        if cmd == m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return m.MAV_RESULT_ACCEPTED, [Outgoing(AUTOPILOT_COMPONENT, self._autopilot_version())]
+        self.count("unsupported_commands")
+        return m.MAV_RESULT_UNSUPPORTED, []
+
+    def _request_message(self, msg_id: int, comp: int) -> tuple[int, list[Outgoing]]:
+        m = mavlink
+        if msg_id == m.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return m.MAV_RESULT_ACCEPTED, [Outgoing(AUTOPILOT_COMPONENT, self._autopilot_version())]
+        s = self._streams.get(msg_id)
+        if s is not None:
+            return m.MAV_RESULT_ACCEPTED, [Outgoing(s.component, x) for x in s.build()]
+        return m.MAV_RESULT_UNSUPPORTED, []
+
+    def _on_set_mode(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        if msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self.ap.set_mode(int(msg.custom_mode), self.t_s)
+        return []
+
+    def _on_timesync(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        if msg.tc1 != 0:
+            return []
+        reply = mavlink.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1)
+        return [Outgoing(AUTOPILOT_COMPONENT, reply)]
+
+    def _on_param_request_list(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        return [Outgoing(AUTOPILOT_COMPONENT, self._param_value_msg(n)) for n in self._params.names()]
+
+    def _param_name(self, raw: object) -> str:
+        if isinstance(raw, bytes):
+            return raw.split(b"\x00")[0].decode("ascii", "replace")
+        return str(raw).split("\x00")[0]
+
+    def _on_param_request_read(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        names = self._params.names()
+        name = self._param_name(msg.param_id)
+        if name not in self._params.values and 0 <= msg.param_index < len(names):
+            name = names[msg.param_index]
+        if name not in self._params.values:
+            return []
+        return [Outgoing(AUTOPILOT_COMPONENT, self._param_value_msg(name))]
+
+    def _on_param_set(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        name = self._param_name(msg.param_id)
+        if name not in self._params.values:
+            return []
+        _, ptype = self._params.values[name]
+        value = float(msg.param_value)
+        if ptype == mavlink.MAV_PARAM_TYPE_INT32 and self.flavour.name == "px4":
+            value = float(struct.unpack("<i", struct.pack("<f", value))[0])
+        if not math.isfinite(value):
+            return []
+        self._params.values[name] = (value, ptype)
+        self._apply_param(name, value)
+        return [Outgoing(AUTOPILOT_COMPONENT, self._param_value_msg(name))]
+
+    def _on_mission_request_list(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        reply = mavlink.MAVLink_mission_count_message(src[0], src[1], 0, msg.mission_type)
+        return [Outgoing(AUTOPILOT_COMPONENT, reply)]
+
+    def _on_mission_count(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        result = mavlink.MAV_MISSION_ACCEPTED if msg.count == 0 else mavlink.MAV_MISSION_UNSUPPORTED
+        return [
+            Outgoing(AUTOPILOT_COMPONENT, mavlink.MAVLink_mission_ack_message(src[0], src[1], result, msg.mission_type))
+        ]
+
+    def _on_mission_clear_all(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        return [
+            Outgoing(
+                AUTOPILOT_COMPONENT,
+                mavlink.MAVLink_mission_ack_message(src[0], src[1], mavlink.MAV_MISSION_ACCEPTED, msg.mission_type),
+            )
+        ]
+
+    def _on_position_target_local(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
+            self.count("unsupported_frames")
+            return []
+        mask = int(msg.type_mask)
+        pos = None if mask & _IGNORE_POS else _vec(msg.x, msg.y, msg.z)
+        self._setpoint(mask, pos, msg)
+        return []
+
+    def _on_position_target_global(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        frame = msg.coordinate_frame
+        mask = int(msg.type_mask)
+        pos = None
+        if not mask & _IGNORE_POS:
+            if frame == mavlink.MAV_FRAME_GLOBAL_INT:
+                alt = float(msg.alt)
+            elif frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
+                alt = float(msg.alt) + self.spawn.alt_m  # flat terrain at the spawn point
+            else:
+                self.count("unsupported_frames")
+                return []
+            pos = self.vehicle_frame.ned_from_geodetic(Geodetic(msg.lat_int * 1e-7, msg.lon_int * 1e-7, alt))
+        self._setpoint(mask, pos, msg)
+        return []
+
+    def _setpoint(self, mask: int, pos: FloatArray | None, msg: mavlink.MAVLink_message) -> None:
+        vel = None if mask & _IGNORE_VEL else _vec(msg.vx, msg.vy, msg.vz)
+        acc = None if mask & _IGNORE_ACC else _vec(msg.afx, msg.afy, msg.afz)
+        yaw = None if mask & _IGNORE_YAW or not math.isfinite(msg.yaw) else float(msg.yaw)
+        self.ap.setpoint(Setpoint(self.t_s, pos, vel, acc, yaw))
+
+    def queue(self, out: list[Outgoing]) -> None:
+        """Messages to send with the next ``advance_to`` (from the runtime API)."""
+        self._pending.extend(out)
+
+
+def _next_due(due_t: float, period_s: float, now_s: float) -> float:
+    nxt = due_t + period_s
+    if nxt <= now_s:
+        nxt = now_s + period_s
+    return nxt
+
+
+def _int(x: float) -> int:
+    """A command parameter as an integer; NaN (MAVSDK's 'unused') and infinities are 0."""
+    return int(x) if math.isfinite(x) and abs(x) < 2**31 else 0
+
+
+def _wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _replace(params: AutopilotParams, name: str, value: float) -> AutopilotParams:
+    from dataclasses import replace
+
+    return replace(params, **{name: value})
+
+
+_HANDLERS: dict[str, Callable[[SimCore, mavlink.MAVLink_message, tuple[int, int]], list[Outgoing]]] = {
+    "HEARTBEAT": SimCore._on_heartbeat,
+    "COMMAND_LONG": SimCore._on_command,
+    "COMMAND_INT": SimCore._on_command,
+    "SET_MODE": SimCore._on_set_mode,
+    "TIMESYNC": SimCore._on_timesync,
+    "PARAM_REQUEST_LIST": SimCore._on_param_request_list,
+    "PARAM_REQUEST_READ": SimCore._on_param_request_read,
+    "PARAM_SET": SimCore._on_param_set,
+    "MISSION_REQUEST_LIST": SimCore._on_mission_request_list,
+    "MISSION_COUNT": SimCore._on_mission_count,
+    "MISSION_CLEAR_ALL": SimCore._on_mission_clear_all,
+    "SET_POSITION_TARGET_LOCAL_NED": SimCore._on_position_target_local,
+    "SET_POSITION_TARGET_GLOBAL_INT": SimCore._on_position_target_global,
+}

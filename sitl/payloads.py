@@ -1,0 +1,98 @@
+"""The two payloads as message sources: data radio (SENSOR_LINK) and bearing sensor (JAMMER_BEARING).
+
+Both the full SITL and the payloads-only mode drive a :class:`Payloads` with the
+vehicle's true mission-frame position and the simulated time; it returns the
+messages that are due. Component ids: bearing sensor 158 (MAV_COMP_ID_PERIPHERAL),
+data radio 159.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from companion.link.dialect import uavdc as mavlink
+from companion.mission import Mission
+from sitl.bearing import BearingSensor
+from sitl.jammers import JammerTruth
+from sitl.radio import LinkSample, RadioModel
+
+__all__ = ["BEARING_COMPONENT", "RADIO_COMPONENT", "Outgoing", "Payloads"]
+
+BEARING_COMPONENT = mavlink.MAV_COMP_ID_PERIPHERAL  # 158
+RADIO_COMPONENT = 159
+DEFAULT_LINK_HZ = 10.0
+
+
+@dataclass(frozen=True, slots=True)
+class Outgoing:
+    """A message and the component that sends it."""
+
+    component: int
+    msg: mavlink.MAVLink_message
+
+
+class Payloads:
+    """Radio + bearing sensor of one mission; ``due(t, p)`` returns the messages to send now."""
+
+    def __init__(self, mission: Mission, radio_rng: np.random.Generator, bearing_rng: np.random.Generator) -> None:
+        self.mission = mission
+        self.radio = RadioModel(mission, radio_rng)
+        self.jammers = JammerTruth(mission)
+        sim = mission.sim
+        self.bearing_hz = sim.bearing_hz if sim is not None else 5.0
+        noise = sim.bearing_noise_deg if sim is not None else 2.0
+        self.bearings = BearingSensor(self.radio.channel, noise, bearing_rng)
+        self.link_hz = DEFAULT_LINK_HZ
+        self._next_link_t = 0.0
+        self._next_bearing_t = 0.0
+        self._last_link_t: float | None = None
+        self.last_links: list[LinkSample] = []
+
+    def set_link_hz(self, hz: float) -> None:
+        self.link_hz = hz
+
+    def set_bearing_hz(self, hz: float) -> None:
+        self.bearing_hz = hz
+
+    def due(self, t_s: float, p_xyh: ArrayLike) -> list[Outgoing]:
+        out: list[Outgoing] = []
+        usec = int(t_s * 1e6)
+        if self.link_hz > 0 and t_s + 1e-9 >= self._next_link_t and self.radio.n_sensors:
+            dt = 0.0 if self._last_link_t is None else t_s - self._last_link_t
+            self._last_link_t = t_s
+            jam = self.jammers.position_xyh(t_s)
+            self.last_links = self.radio.sample(p_xyh, jam, dt)
+            for s in self.last_links:
+                sinr_db = s.sinr_db if math.isfinite(s.sinr_db) else -200.0
+                msg = mavlink.MAVLink_sensor_link_message(
+                    usec, s.sensor_id, sinr_db, s.rate_bps, s.bits_received, s.bits_required
+                )
+                out.append(Outgoing(RADIO_COMPONENT, msg))
+            self._next_link_t = _next(self._next_link_t, 1.0 / self.link_hz, t_s)
+        if self.bearing_hz > 0 and t_s + 1e-9 >= self._next_bearing_t and self.jammers.n_jammers:
+            jam = self.jammers.position_xyh(t_s)
+            for b in self.bearings.measure(p_xyh, jam):
+                msg = mavlink.MAVLink_jammer_bearing_message(
+                    usec, b.jammer_id, b.bearing_deg, b.elevation_deg, b.stddev_deg, b.power_dbm
+                )
+                out.append(Outgoing(BEARING_COMPONENT, msg))
+            self._next_bearing_t = _next(self._next_bearing_t, 1.0 / self.bearing_hz, t_s)
+        return out
+
+
+def _next(due_t: float, period_s: float, now_s: float) -> float:
+    """Next due time of a periodic stream; skips missed slots instead of bursting."""
+    nxt = due_t + period_s
+    if nxt <= now_s:
+        nxt = now_s + period_s
+    return nxt
+
+
+def payload_heartbeat() -> mavlink.MAVLink_heartbeat_message:
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+    )

@@ -1,0 +1,261 @@
+"""The SITL's UDP endpoint: binds a port and talks MAVLink with whoever sends to it.
+
+Like PX4 SITL's 14540 port (what ``udpout:`` clients expect): every address
+that sends a valid MAVLink frame becomes a peer, and all telemetry goes to all
+peers. In-process use::
+
+    async with Sitl(mission, listen=("127.0.0.1", 0), speedup=5.0) as sitl:
+        port = sitl.port
+        ...
+        sitl.truth.position_xyh
+
+The loop runs the fixed-step :class:`~sitl.core.SimCore` to the clock's
+simulated time; faults (:mod:`sitl.faults`) apply per datagram and direction.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import heapq
+import itertools
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from companion.link.dialect import uavdc as mavlink
+from companion.mission import Faults, Mission
+from sitl.clock import Clock, RealClock, VirtualClock
+from sitl.core import AUTOPILOT_COMPONENT, SYSTEM_ID, SimCore, Truth
+from sitl.faults import FaultInjector
+from sitl.payloads import BEARING_COMPONENT, RADIO_COMPONENT, Outgoing
+from sitl.wire import DatagramParser, Packer
+
+__all__ = ["Sitl"]
+
+Address = tuple[str, int]
+_OUR_COMPONENTS = (0, AUTOPILOT_COMPONENT, BEARING_COMPONENT, RADIO_COMPONENT)
+# The loop wakes at least this often in wall time and catches up in fixed steps.
+_MIN_WALL_TICK_S = 0.002
+_MAX_PEERS = 16
+
+
+class _Protocol(asyncio.DatagramProtocol):
+    def __init__(self, owner: Sitl) -> None:
+        self.owner = owner
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.owner._datagram(data, (str(addr[0]), int(addr[1])))
+
+    def error_received(self, exc: Exception) -> None:
+        self.owner._count("socket_errors")
+
+
+class Sitl:
+    """A simulated vehicle with its payloads on one UDP port (async context manager)."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        *,
+        listen: Address = ("127.0.0.1", 14540),
+        speedup: float = 1.0,
+        autopilot: str = "px4",
+        seed: int | None = None,
+        clock: Clock | None = None,
+        faults: Faults | None = None,
+        position_noise_m: float = 0.0,
+    ) -> None:
+        self.mission = mission
+        self.listen = listen
+        self.speedup = speedup
+        self._own_clock = clock is None
+        self.clock: Clock = clock if clock is not None else RealClock(speedup=speedup)
+        # Heartbeats stay at >= 1 Hz in wall time even when the simulation runs slower than real time.
+        self.core = SimCore(
+            mission,
+            autopilot=autopilot,
+            seed=seed,
+            heartbeat_period_s=min(1.0, speedup),
+            position_noise_m=position_noise_m,
+        )
+        fault_cfg = faults if faults is not None else (mission.sim.faults if mission.sim is not None else Faults())
+        self.faults = FaultInjector(fault_cfg, np.random.default_rng(self.core.fault_seed), lambda: self.core.t_s)
+        self.counters: dict[str, int] = self.core.counters
+        self.peers: list[Address] = []
+        self._parser = DatagramParser()
+        self._packers = {c: Packer(SYSTEM_ID, c) for c in _OUR_COMPONENTS if c}
+        self._transport: asyncio.DatagramTransport | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._inbox: list[tuple[float, int, mavlink.MAVLink_message, Address]] = []
+        self._seq = itertools.count()
+        self._entered = False
+        self._stopped = asyncio.Event()
+        self.on_message: Callable[[mavlink.MAVLink_message], None] | None = None
+
+    # -- lifecycle ---------------------------------------------------------------------
+
+    async def __aenter__(self) -> Sitl:
+        if self._entered:
+            raise RuntimeError("a Sitl can be started once")
+        self._entered = True
+        loop = asyncio.get_running_loop()
+        self.core.unix_epoch_s = self.clock.unix_epoch_s()
+        transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self), local_addr=self.listen)
+        self._transport = transport
+        if self._own_clock:
+            self.clock = RealClock(speedup=self.speedup)  # t = 0 at boot, not at construction
+        self._task = asyncio.create_task(self._run(), name="sitl-loop")
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+        if self._transport is not None:
+            self._transport.close()
+        self._stopped.set()
+
+    @property
+    def port(self) -> int:
+        if self._transport is None:
+            raise RuntimeError("not started")
+        return int(self._transport.get_extra_info("sockname")[1])
+
+    # -- runtime API ---------------------------------------------------------------------
+
+    @property
+    def truth(self) -> Truth:
+        return self.core.truth(self.counters)
+
+    @property
+    def t_s(self) -> float:
+        return self.core.t_s
+
+    def set_mode_external(self, mode_name: str) -> None:
+        """Simulate a pilot switching mode (e.g. 'POSCTL', 'HOLD', 'LOITER')."""
+        self.core.ap.set_mode_external(mode_name)
+
+    def block_telemetry(self, seconds: float) -> None:
+        """No telemetry leaves the vehicle for ``seconds`` (simulated)."""
+        self.faults.drop_down_for(seconds)
+
+    def set_healthy(self, healthy: bool | None) -> None:
+        """Force the health (None: back to normal)."""
+        self.core.ap.healthy_override = healthy
+
+    async def sleep(self, sim_seconds: float) -> None:
+        """Wait until the simulation has advanced by ``sim_seconds``."""
+        target = self.core.t_s + sim_seconds
+        while self.core.t_s < target - 1e-9:  # noqa: ASYNC110 - the loop task advances time; polling is the simplest
+            await asyncio.sleep(min(0.01, max(0.0005, (target - self.core.t_s) / self.speedup)))
+
+    async def wait_for(self, pred: Callable[[Truth], bool], timeout_sim_s: float) -> Truth:
+        """Wait until ``pred(truth)`` holds; raises TimeoutError after ``timeout_sim_s`` simulated seconds."""
+        end = self.core.t_s + timeout_sim_s
+        while True:
+            tr = self.truth
+            if pred(tr):
+                return tr
+            if self.core.t_s >= end:
+                raise TimeoutError(f"condition not met within {timeout_sim_s:g} s (simulated); truth: {tr}")
+            await asyncio.sleep(0.005)
+
+    # -- the loop --------------------------------------------------------------------------
+
+    async def _run(self) -> None:
+        core = self.core
+        while True:
+            now = self.clock.now_s()
+            self._deliver_inbox(now)
+            self._send(core.advance_to(now))
+            core.gps_offset_xyh = self.faults.gps_offset_xyh()
+            if isinstance(self.clock, VirtualClock):
+                await self.clock.sleep_until(core.t_s + core.dt_s)
+            else:
+                await asyncio.sleep(max(_MIN_WALL_TICK_S, core.dt_s / self.speedup))
+
+    def _deliver_inbox(self, now: float) -> None:
+        while self._inbox and self._inbox[0][0] <= now:
+            _, _, msg, addr = heapq.heappop(self._inbox)
+            self._handle(msg, addr)
+
+    # -- input -------------------------------------------------------------------------------
+
+    def _count(self, name: str, n: int = 1) -> None:
+        self.counters[name] = self.counters.get(name, 0) + n
+
+    def _datagram(self, data: bytes, addr: Address) -> None:
+        self._count("rx_datagrams")
+        try:
+            res = self._parser.parse(data)
+        except Exception:  # never let hostile input reach the event loop
+            self._count("rx_bad")
+            return
+        if res.bad:
+            self._count("rx_bad", res.bad)
+        if res.unknown:
+            self._count("rx_unknown", res.unknown)
+        if res.truncated:
+            self._count("rx_truncated")
+        if not res.messages:
+            return
+        if addr not in self.peers and len(self.peers) < _MAX_PEERS:
+            self.peers.append(addr)
+        for msg in res.messages:
+            if self.faults.lose("up"):
+                self._count("rx_lost")
+                continue
+            if not self._for_us(msg):
+                self._count("rx_other_system")
+                continue
+            if self.on_message is not None:
+                self.on_message(msg)
+            delay = self.faults.delay_s()
+            if delay > 0:
+                heapq.heappush(self._inbox, (self.core.t_s + delay, next(self._seq), msg, addr))
+            else:
+                self._handle(msg, addr)
+
+    def _for_us(self, msg: mavlink.MAVLink_message) -> bool:
+        if msg.get_srcSystem() == SYSTEM_ID and msg.get_srcComponent() in _OUR_COMPONENTS:
+            return False  # our own echo
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        return ts in (0, SYSTEM_ID) and tc in _OUR_COMPONENTS
+
+    def _handle(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        try:
+            replies = self.core.handle(msg, (msg.get_srcSystem(), msg.get_srcComponent()))
+        except Exception:  # a well-framed but nonsensical message must not stop the vehicle
+            self._count("rx_rejected")
+            return
+        self._send(replies)
+
+    # -- output ------------------------------------------------------------------------------
+
+    def _send(self, out: list[Outgoing]) -> None:
+        if not out or self._transport is None or not self.peers:
+            return
+        loop = asyncio.get_running_loop()
+        for o in out:
+            buf = self._packers[o.component].pack(o.msg)
+            if self.faults.lose("down"):
+                self._count("tx_lost")
+                continue
+            copies = 2 if self.faults.duplicate() else 1
+            delay = self.faults.delay_s()
+            for _ in range(copies):
+                if delay > 0:
+                    loop.call_later(delay / self.speedup, self._sendto_all, buf)
+                else:
+                    self._sendto_all(buf)
+
+    def _sendto_all(self, buf: bytes) -> None:
+        if self._transport is None or self._transport.is_closing():
+            return
+        for peer in self.peers:
+            self._transport.sendto(buf, peer)
+        self._count("tx_datagrams")

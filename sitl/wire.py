@@ -1,0 +1,54 @@
+"""MAVLink framing for the SITL's own UDP I/O: parse datagrams robustly, pack per component."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from companion.link.dialect import uavdc as mavlink
+
+__all__ = ["DatagramParser", "Packer", "ParseResult"]
+
+
+@dataclass
+class ParseResult:
+    messages: list[mavlink.MAVLink_message] = field(default_factory=list)
+    bad: int = 0  # bad CRC, bad prefix, undecodable
+    unknown: int = 0  # valid frame of a message id the dialect does not know
+    truncated: bool = False
+
+
+class DatagramParser:
+    """Parses one UDP datagram at a time; a datagram's leftovers never leak into the next."""
+
+    def parse(self, data: bytes) -> ParseResult:
+        res = ParseResult()
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises assorted errors on hostile input; one bad datagram only
+            res.bad += 1
+            return res
+        for m in msgs:
+            kind = m.get_type()
+            if kind == "BAD_DATA":
+                res.bad += 1
+            elif kind.startswith("UNKNOWN"):
+                res.unknown += 1
+            else:
+                res.messages.append(m)
+        if parser.buf_len() > 0:
+            res.truncated = True
+        return res
+
+
+class Packer:
+    """One MAVLink sender identity (system 1, one component) with its own sequence numbers."""
+
+    def __init__(self, system: int, component: int) -> None:
+        self._mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
+
+    def pack(self, msg: mavlink.MAVLink_message) -> bytes:
+        buf = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
+        return buf
