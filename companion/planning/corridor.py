@@ -1,0 +1,325 @@
+"""Communication flight corridors (paper Algorithm 1, with the errata).
+
+The corridor of SN k is a convex horizontal polygon at the planned flight height h
+inside which the expected rate (11) reaches r_th with every jammer at its *worst
+plausible* position. Construction, O(K·J) geometry plus a small sample check:
+
+1. The SN's projection at height h must meet r_th itself; otherwise the SN is
+   :class:`~companion.planning.types.Unservable` now (errata: a normal outcome).
+2. Rays from the projection, uniformly spaced plus one towards every jammer: along
+   each ray the critical point is the farthest point before the worst-case rate
+   drops below r_th, capped by the jamming-free range sqrt(d_max² − h²) and the
+   mission box (coarse march, then bisection). Their polygon is an *inscribed*
+   polygon of the worst-case region; reflex vertices are removed by pulling
+   their neighbours in, so the polygon is convex and still inscribed.
+3. Algorithm 1's cuts: for the nearest jammer j* and every other jammer that
+   limits its own ray (the ones that matter), the half-plane perpendicular to
+   SN→jammer through its critical point p_{j,k}.
+4. Errata for the "other jammers" cap: instead of a cap, the interference of every
+   jammer is evaluated exactly at every point considered, with that jammer at the
+   point of its uncertainty disc closest to the point (the true worst case).
+   The polygon is verified on boundary and interior samples and scaled towards
+   the SN by bisection until all pass.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.mission import Bounds
+from companion.planning.channel import Channel
+from companion.planning.types import Corridor, Unservable
+
+__all__ = ["find_corridor", "find_corridors", "worst_case_jammers", "worst_case_sinr"]
+
+FloatArray = NDArray[np.float64]
+
+# Base number of ray directions of the inscribed polygon (plus one per jammer).
+N_DIRECTIONS = 24
+# March steps per ray and refinement rounds (resolution cap / N_MARCH^(N_REFINE+1));
+# bisection rounds of the final shrink.
+N_MARCH = 16
+N_REFINE = 3
+N_BISECT = 10
+# Relative SINR margin: the corridor promises a little more than r_th, so round-off never breaks it.
+SINR_MARGIN = 1e-6
+# Regions smaller than this (metres) count as vanished.
+MIN_RADIUS_M = 0.5
+
+
+def worst_case_jammers(points: FloatArray, jammers_xyh: FloatArray, radius_m: FloatArray) -> FloatArray:
+    """(N, J, 3) jammer positions, each moved within its radius as close to each point as it can get."""
+    pts = np.atleast_2d(points)
+    jam = np.broadcast_to(jammers_xyh, (pts.shape[0], *jammers_xyh.shape)).copy()
+    if jammers_xyh.shape[0] == 0:
+        return jam
+    delta = pts[:, None, :2] - jam[:, :, :2]
+    dist = np.hypot(delta[..., 0], delta[..., 1])
+    step = np.minimum(radius_m[None, :], dist)
+    scale = np.divide(step, dist, out=np.zeros_like(dist), where=dist > 0)
+    jam[:, :, :2] += delta * scale[..., None]
+    return jam
+
+
+def worst_case_sinr(
+    channel: Channel, k: int, points: ArrayLike, jammers_xyh: ArrayLike, radius_m: ArrayLike | None = None
+) -> FloatArray:
+    """Expected SINR (7) of SN k at points (N, 3) with every jammer at its worst point of its disc."""
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    jam = np.asarray(jammers_xyh, dtype=float).reshape(-1, 3)
+    rad = np.zeros(jam.shape[0]) if radius_m is None else np.asarray(radius_m, dtype=float).reshape(-1)
+    if jam.shape[0] == 0:
+        return channel.sinr(pts, k, np.zeros((0, 3)))
+    if not np.any(rad > 0.0):
+        return channel.sinr(pts, k, jam)
+    return channel.sinr(pts, k, worst_case_jammers(pts, jam, rad))
+
+
+def _box_exit(c: FloatArray, u: FloatArray, box: Bounds) -> FloatArray:
+    """Distance from c along each unit direction u (V, 2) to the box boundary."""
+    lo = np.array([box.x_m[0], box.y_m[0]])
+    hi = np.array([box.x_m[1], box.y_m[1]])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_hi = np.where(u > 1e-12, (hi - c) / u, np.inf)
+        t_lo = np.where(u < -1e-12, (lo - c) / u, np.inf)
+    return np.asarray(np.minimum(t_hi, t_lo).min(axis=1), dtype=float)
+
+
+def _convexify(r: FloatArray, u: FloatArray) -> FloatArray:
+    """Shrink radii so the star polygon {r_i u_i} (CCW) is convex; only ever decreases radii."""
+    r = r.copy()
+    n = r.shape[0]
+    for _ in range(3 * n):
+        v = r[:, None] * u
+        prev = np.roll(v, 1, axis=0)
+        nxt = np.roll(v, -1, axis=0)
+        e1 = v - prev
+        e2 = nxt - v
+        turn = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        scale = max(float(np.max(r)), 1.0)
+        i = int(np.argmin(turn))
+        if turn[i] >= -1e-9 * scale * scale:
+            return r
+        # Pull both neighbours in by the same factor f so that v_i lies on their chord.
+        a, b, w = prev[i], nxt[i], v[i]
+        ba = b - a
+        num = ba[0] * w[1] - ba[1] * w[0]
+        den = ba[0] * a[1] - ba[1] * a[0]
+        f = num / den if abs(den) > 1e-12 else 0.0
+        f = min(max(f, 0.0), 1.0 - 1e-9)
+        r[(i - 1) % n] *= f
+        r[(i + 1) % n] *= f
+    return r
+
+
+def _clip(poly: FloatArray, normal: FloatArray, offset: float) -> FloatArray:
+    """Sutherland-Hodgman: keep the part of a convex polygon with normal·p <= offset."""
+    if poly.shape[0] == 0:
+        return poly
+    s = poly @ normal - offset
+    if float(s.max()) <= 0.0:
+        return poly  # the usual case: the convex inscribed polygon already respects the cut
+    out: list[FloatArray] = []
+    n = poly.shape[0]
+    for i in range(n):
+        j = (i + 1) % n
+        if s[i] <= 0:
+            out.append(poly[i])
+        if (s[i] <= 0) != (s[j] <= 0):
+            t = s[i] / (s[i] - s[j])
+            out.append(poly[i] + t * (poly[j] - poly[i]))
+    return np.array(out).reshape(-1, 2)
+
+
+def _dedupe(poly: FloatArray, tol_m: float = 1e-6) -> FloatArray:
+    """Drop vertices that coincide with their successor (clipping leaves such pairs)."""
+    if poly.shape[0] == 0:
+        return poly
+    gap = np.hypot(*(np.roll(poly, -1, axis=0) - poly).T)
+    return poly[gap > tol_m]
+
+
+def _halfplanes(poly: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """A, b of a convex CCW polygon: one outward-normal row per edge."""
+    e = np.roll(poly, -1, axis=0) - poly
+    length = np.hypot(e[:, 0], e[:, 1])
+    keep = length > 1e-9
+    normal = np.column_stack([e[:, 1], -e[:, 0]])[keep] / length[keep, None]
+    return normal, np.einsum("ij,ij->i", normal, poly[keep])
+
+
+def _samples(poly: FloatArray, c: FloatArray, per_edge: int = 6) -> FloatArray:
+    """Boundary points (vertices and along edges) plus the polygon scaled by 1/2 about c."""
+    t = np.arange(per_edge, dtype=float) / per_edge
+    nxt = np.roll(poly, -1, axis=0)
+    edge = (poly[:, None, :] + t[None, :, None] * (nxt - poly)[:, None, :]).reshape(-1, 2)
+    return np.vstack([edge, c + 0.5 * (poly - c), c[None, :]])
+
+
+def _unservable_reason(
+    channel: Channel,
+    k: int,
+    sn_xy: FloatArray,
+    jam: FloatArray,
+    rad: FloatArray,
+    h: float,
+    sinr0: float,
+    jammer_ids: Sequence[str],
+) -> str:
+    thr = channel.sinr_threshold
+    if jam.shape[0] == 0:
+        return f"out of range at h = {h:g} m: SINR above the sensor {sinr0:.3g} < {thr:.3g} needed"
+    p = np.array([[sn_xy[0], sn_xy[1], h]])
+    wc = worst_case_jammers(p, jam, rad)
+    jw = channel.jamming_w(p, wc)[0]
+    j = int(np.argmax(jw))
+    d = max(math.hypot(jam[j, 0] - sn_xy[0], jam[j, 1] - sn_xy[1]) - rad[j], 0.0)
+    return (
+        f"jammer {jammer_ids[j]} within {d:.0f} m of the sensor: SINR above it {sinr0:.3g} < {thr:.3g} needed"
+        f" (h = {h:g} m)"
+    )
+
+
+def find_corridor(
+    channel: Channel,
+    k: int,
+    jammers_xyh: ArrayLike,
+    height_m: float,
+    *,
+    box: Bounds,
+    jammer_radius_m: ArrayLike | None = None,
+    sensor_id: str,
+    jammer_ids: Sequence[str] | None = None,
+    n_directions: int = N_DIRECTIONS,
+) -> Corridor | Unservable:
+    """Algorithm 1 (errata): the convex corridor of SN k at ``height_m``, or why there is none.
+
+    ``jammers_xyh`` (J, 3) are the jammer estimates; ``jammer_radius_m`` (J,) says how
+    far each may be from its estimate (worst point of that disc is used). Every
+    point of the returned polygon meets the rate (11) >= r_th in that worst case.
+    """
+    h = float(height_m)
+    jam = np.asarray(jammers_xyh, dtype=float).reshape(-1, 3)
+    n_jam = jam.shape[0]
+    rad = np.zeros(n_jam) if jammer_radius_m is None else np.asarray(jammer_radius_m, dtype=float).reshape(-1)
+    if rad.shape[0] != n_jam:
+        raise ValueError(f"jammer_radius_m has {rad.shape[0]} entries for {n_jam} jammers")
+    ids = list(jammer_ids) if jammer_ids is not None else [f"#{j}" for j in range(n_jam)]
+    sn_xy = np.asarray(channel.sensor_pos[k, :2], dtype=float)
+    thr = channel.sinr_threshold * (1.0 + SINR_MARGIN)
+
+    if not box.contains(float(sn_xy[0]), float(sn_xy[1])):
+        return Unservable(k, sensor_id, "sensor outside the mission box")
+    d_max = channel.d_max(k)
+    if h >= d_max:
+        return Unservable(k, sensor_id, f"out of range at h = {h:g} m: d_max = {d_max:.0f} m")
+    sinr0 = float(worst_case_sinr(channel, k, [[sn_xy[0], sn_xy[1], h]], jam, rad)[0])
+    if sinr0 < thr:
+        return Unservable(k, sensor_id, _unservable_reason(channel, k, sn_xy, jam, rad, h, sinr0, ids))
+
+    # Ray directions: uniform plus one towards every jammer (their critical points p_{j,k}).
+    angles = 2.0 * math.pi * np.arange(n_directions) / n_directions
+    jam_dir = jam[:, :2] - sn_xy
+    jam_dist = np.hypot(jam_dir[:, 0], jam_dir[:, 1])
+    jam_angle = np.mod(np.arctan2(jam_dir[:, 1], jam_dir[:, 0]), 2.0 * math.pi)
+    towards = jam_dist > 1e-6
+    all_angles = np.concatenate([angles, jam_angle[towards]])
+    order = np.argsort(all_angles, kind="stable")
+    theta = all_angles[order]
+    u = np.column_stack([np.cos(theta), np.sin(theta)])
+    cap = np.minimum(_box_exit(sn_xy, u, box), math.sqrt(d_max * d_max - h * h))
+
+    # Critical point on every ray: march in N_MARCH steps, then refine the bracket
+    # [last good, first bad] by marching inside it again (N_REFINE rounds).
+    n_dir = theta.shape[0]
+    lo = np.zeros(n_dir)
+    width = cap.copy()
+    limited = np.zeros(n_dir, dtype=bool)
+    frac = np.arange(1, N_MARCH + 1, dtype=float) / N_MARCH
+    active = np.arange(n_dir)
+    for _ in range(N_REFINE + 1):
+        radii = lo[active, None] + width[active, None] * frac[None, :]
+        xy = sn_xy + radii[..., None] * u[active, None, :]
+        pts = np.concatenate([xy.reshape(-1, 2), np.full((active.size * N_MARCH, 1), h)], axis=1)
+        good = (worst_case_sinr(channel, k, pts, jam, rad) >= thr).reshape(active.size, N_MARCH)
+        bad_any = ~good.all(axis=1)
+        first_bad = np.argmax(~good, axis=1)
+        # Rays with no bad step reach the end of the bracket (the cap on the first round).
+        steps_ok = np.where(bad_any, first_bad, N_MARCH)
+        lo[active] = lo[active] + width[active] * steps_ok / N_MARCH
+        width[active] = np.where(bad_any, width[active] / N_MARCH, 0.0)
+        limited[active[bad_any]] = True
+        active = active[bad_any]
+        if active.size == 0:
+            break
+    if float(np.max(lo)) < MIN_RADIUS_M:
+        return Unservable(k, sensor_id, f"communication region vanished at h = {h:g} m")
+
+    r = _convexify(lo, u)
+    poly = sn_xy + r[:, None] * u
+
+    # Algorithm 1's half-planes through the critical points of the jammers that matter.
+    ray_of_jammer = np.empty(n_jam, dtype=int)
+    ray_of_jammer[:] = -1
+    inverse = np.empty_like(order)
+    inverse[order] = np.arange(order.shape[0])
+    ray_of_jammer[np.flatnonzero(towards)] = inverse[n_directions + np.arange(int(towards.sum()))]
+    for j in np.argsort(jam_dist - rad, kind="stable"):
+        i = int(ray_of_jammer[j])
+        if i < 0 or not limited[i]:
+            continue  # the jammer does not limit its own ray: it does not shape the corridor
+        poly = _clip(poly, u[i], float(u[i] @ sn_xy + lo[i]))
+
+    # Verify on samples; scale towards the SN by bisection until every sample passes.
+    def passes(pg: FloatArray) -> bool:
+        s = _samples(pg, sn_xy)
+        p3 = np.column_stack([s, np.full(s.shape[0], h)])
+        return bool(np.all(worst_case_sinr(channel, k, p3, jam, rad) >= thr))
+
+    poly = _dedupe(poly)
+    if poly.shape[0] < 3:
+        return Unservable(k, sensor_id, f"communication region vanished at h = {h:g} m")
+    if not passes(poly):
+        s_lo, s_hi = 0.0, 1.0
+        for _ in range(N_BISECT):
+            mid = 0.5 * (s_lo + s_hi)
+            if passes(sn_xy + mid * (poly - sn_xy)):
+                s_lo = mid
+            else:
+                s_hi = mid
+        poly = sn_xy + s_lo * (poly - sn_xy)
+        extent = poly - sn_xy
+        if float(np.max(np.hypot(extent[:, 0], extent[:, 1]))) < MIN_RADIUS_M:
+            return Unservable(k, sensor_id, f"communication region vanished at h = {h:g} m")
+    a_mat, b_vec = _halfplanes(poly)
+    return Corridor(sensor_index=k, sensor_id=sensor_id, height_m=h, A=a_mat, b=b_vec, polygon=poly)
+
+
+def find_corridors(
+    channel: Channel,
+    jammers_xyh: ArrayLike,
+    height_m: float,
+    *,
+    box: Bounds,
+    sensor_ids: Sequence[str],
+    jammer_radius_m: ArrayLike | None = None,
+    jammer_ids: Sequence[str] | None = None,
+) -> tuple[Corridor | Unservable, ...]:
+    """Algorithm 1 for every SN: one Corridor or Unservable per sensor, in sensor order."""
+    return tuple(
+        find_corridor(
+            channel,
+            k,
+            jammers_xyh,
+            height_m,
+            box=box,
+            jammer_radius_m=jammer_radius_m,
+            sensor_id=sensor_ids[k],
+            jammer_ids=jammer_ids,
+        )
+        for k in range(channel.n_sensors)
+    )

@@ -1,0 +1,306 @@
+"""Minimum-time initial path through the corridors (paper Algorithm 2, eqs. 55-63, errata (57)).
+
+For every served SN, in visit order (nearest neighbour + 2-opt):
+
+* a full-speed leg from the current point to the corridor entry p2 on the line to
+  the SN (eqs. 55-57): accelerate at a_max to v_max, cruise, decelerate. The leg is
+  shorter than v_max²/a_max -> triangular profile, never a negative N12 (errata).
+  Positions lie along the leg's unit direction. Skipped when already in the corridor.
+* a constant-speed dwell p2 -> p3 (the SN projection at flight height) -> p4 (the
+  corridor exit towards the next target) with N2 + N3 = ceil(Q / (r_th δ)) slots
+  split by distance (58)-(63). Every dwell slot is inside the corridor, where the
+  rate is at least r_th, so the dwell collects at least Q.
+
+Then a full-speed leg to the goal that ends at rest. Legs join at the dwell speed
+instead of stopping (the paper's legs start and end at rest; joining at the dwell
+speed gives SCA a smoother guess). The first leg starts with the along-track
+component of the current velocity (the receding-horizon start). Afterwards the
+obstacle correction (Algorithm 3) moves points sideways, segments that became
+longer than v_max·δ are subdivided, and dwell slots pushed out of a corridor are
+made up by hovering at the best dwell point.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.mission import Mission
+from companion.planning.channel import Channel
+from companion.planning.corridor import find_corridors
+from companion.planning.obstacles import correct_path
+from companion.planning.ordering import visit_order
+from companion.planning.types import Corridor, InitialPath, Unservable, VehicleState
+
+__all__ = ["build_initial_path", "flight_height_m", "leg_positions", "min_time_s"]
+
+FloatArray = NDArray[np.float64]
+
+# Dwell points are kept this far inside the corridor boundary (metres).
+INSIDE_MARGIN_M = 0.5
+# Heights closer than this count as "at the corridor height".
+HEIGHT_TOL_M = 1.0
+
+
+def flight_height_m(mission: Mission, height_m: float | None = None) -> float:
+    """The planned flight height: ``height_m`` or the h of ``start``, clamped to [h_min, h_max]."""
+    h = mission.start[2] if height_m is None else height_m
+    return float(min(max(h, mission.vehicle.h_min_m), mission.vehicle.h_max_m))
+
+
+def _profile(dist_m: float, v0: float, v1: float, v_max: float, a_max: float) -> tuple[float, float, float, float]:
+    """Trapezoid/triangle along dist_m from speed v0 to v1: (v0, v1, peak, total time)."""
+    v0 = min(max(v0, 0.0), v_max, math.sqrt(v1 * v1 + 2.0 * a_max * dist_m))
+    v1 = min(max(v1, 0.0), v_max, math.sqrt(v0 * v0 + 2.0 * a_max * dist_m))
+    peak = min(v_max, math.sqrt(a_max * dist_m + 0.5 * (v0 * v0 + v1 * v1)))
+    peak = max(peak, v0, v1)
+    d1 = (peak * peak - v0 * v0) / (2.0 * a_max)
+    d3 = (peak * peak - v1 * v1) / (2.0 * a_max)
+    cruise = max(dist_m - d1 - d3, 0.0)  # errata (57): triangular when short, never negative
+    t = (peak - v0) / a_max + (peak - v1) / a_max + (cruise / peak if peak > 0.0 else 0.0)
+    return v0, v1, peak, t
+
+
+def min_time_s(dist_m: float, v_max: float, a_max: float, v0: float = 0.0, v1: float = 0.0) -> float:
+    """Minimum time of a straight leg of dist_m between speeds v0 and v1 (eqs. 55-56, continuous)."""
+    return _profile(dist_m, v0, v1, v_max, a_max)[3]
+
+
+def _arc(tau: FloatArray, dist_m: float, v0: float, v1: float, peak: float, a_max: float) -> FloatArray:
+    """Distance travelled at times tau on the accelerate-cruise-decelerate profile (57)."""
+    t1 = (peak - v0) / a_max
+    d1 = v0 * t1 + 0.5 * a_max * t1 * t1
+    t3 = (peak - v1) / a_max
+    d3 = v1 * t3 + 0.5 * a_max * t3 * t3
+    cruise = max(dist_m - d1 - d3, 0.0)
+    tc = cruise / peak if peak > 0.0 else 0.0
+    acc = v0 * tau + 0.5 * a_max * tau * tau
+    cru = d1 + peak * (tau - t1)
+    td = tau - t1 - tc
+    dec = d1 + cruise + peak * td - 0.5 * a_max * td * td
+    s = np.where(tau < t1, acc, np.where(tau < t1 + tc, cru, dec))
+    return np.asarray(np.clip(s, 0.0, dist_m), dtype=float)
+
+
+def leg_positions(
+    p_from: ArrayLike, p_to: ArrayLike, slot_s: float, v_max: float, a_max: float, v0: float = 0.0, v1: float = 0.0
+) -> FloatArray:
+    """Slot positions (n, 3) of a full-speed leg, excluding p_from and ending exactly at p_to (eq. 57).
+
+    The continuous profile takes T; it is sampled at n = ceil(T/δ) slots spread over
+    the whole leg (the slot grid stretches it slightly, which only lowers speed and
+    acceleration). Positions are along the unit direction of the leg (errata (57)).
+    """
+    a = np.asarray(p_from, dtype=float)
+    b = np.asarray(p_to, dtype=float)
+    d = b - a
+    dist = float(np.linalg.norm(d))
+    if dist < 1e-9:
+        return np.zeros((0, 3))
+    v0c, v1c, peak, t = _profile(dist, v0, v1, v_max, a_max)
+    n = max(math.ceil(t / slot_s - 1e-9), 1)
+    tau = np.arange(1, n + 1, dtype=float) * (t / n)
+    s = _arc(tau, dist, v0c, v1c, peak, a_max)
+    s[-1] = dist
+    return np.asarray(a + (s / dist)[:, None] * d[None, :], dtype=float)
+
+
+def _enter_param(c: Corridor, x0: FloatArray, x1: FloatArray) -> float:
+    """Smallest t in [0, 1] with x0 + t (x1 - x0) inside the corridor (x1 inside)."""
+    d = x1 - x0
+    ad = c.A @ d
+    slack = c.b - c.A @ x0
+    t = 0.0
+    for i in range(ad.shape[0]):
+        if ad[i] < -1e-12:
+            t = max(t, slack[i] / ad[i])
+    return min(max(t, 0.0), 1.0)
+
+
+def _exit_param(c: Corridor, x0: FloatArray, x1: FloatArray) -> float:
+    """Largest t in [0, 1] with x0 + t (x1 - x0) inside the corridor (x0 inside)."""
+    d = x1 - x0
+    ad = c.A @ d
+    slack = c.b - c.A @ x0
+    t = 1.0
+    for i in range(ad.shape[0]):
+        if ad[i] > 1e-12:
+            t = min(t, slack[i] / ad[i])
+    return min(max(t, 0.0), 1.0)
+
+
+def _dwell_positions(p2: FloatArray, p3: FloatArray, p4: FloatArray, n_slots: int) -> FloatArray:
+    """Eqs. (60)-(63): n_slots constant-speed positions p2 -> p3 -> p4 split by distance (excl. p2)."""
+    d2 = float(np.linalg.norm(p3 - p2))
+    d3 = float(np.linalg.norm(p4 - p3))
+    total = d2 + d3
+    if total < 1e-9:
+        return np.repeat(p3[None, :], n_slots, axis=0)
+    n2 = round(n_slots * d2 / total)
+    n2 = min(max(n2, 1 if d2 > 1e-9 else 0), n_slots - (1 if d3 > 1e-9 else 0))
+    n3 = n_slots - n2
+    parts = []
+    if n2 > 0:
+        f = np.arange(1, n2 + 1, dtype=float)[:, None] / n2
+        parts.append(p2 + f * (p3 - p2))
+    if n3 > 0:
+        f = np.arange(1, n3 + 1, dtype=float)[:, None] / n3
+        parts.append(p3 + f * (p4 - p3))
+    return np.vstack(parts)
+
+
+def _subdivide(pts: FloatArray, dwell: NDArray[np.bool_], max_step_m: float) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Insert points on segments longer than max_step_m; inserted points are dwell if both ends are."""
+    out_p = [pts[:1]]
+    out_d = [dwell[:, :1]]
+    for i in range(pts.shape[0] - 1):
+        seg = pts[i + 1] - pts[i]
+        n = max(math.ceil(float(np.linalg.norm(seg)) / max_step_m - 1e-9), 1)
+        f = np.arange(1, n + 1, dtype=float)[:, None] / n
+        out_p.append(pts[i] + f * seg)
+        both = dwell[:, i] & dwell[:, i + 1]
+        flags = np.repeat(both[:, None], n, axis=1)
+        flags[:, -1] = dwell[:, i + 1]
+        out_d.append(flags)
+    return np.vstack(out_p), np.concatenate(out_d, axis=1)
+
+
+def build_initial_path(
+    mission: Mission,
+    channel: Channel,
+    state: VehicleState,
+    jammers_xyh: ArrayLike,
+    bits_remaining: ArrayLike,
+    *,
+    height_m: float | None = None,
+    jammer_radius_m: ArrayLike | None = None,
+    jammer_ids: Sequence[str] | None = None,
+    avoid_obstacles: bool = True,
+    obstacle_step_m: float = 1.0,
+) -> InitialPath:
+    """Algorithm 2 (+ Algorithm 3 when ``avoid_obstacles``): the initial discrete path from ``state``.
+
+    ``bits_remaining`` (K,) is what each SN still has to deliver; SNs with <= 0 bits
+    or without a corridor are skipped (their corridor entry says why).
+    """
+    veh = mission.vehicle
+    slot = mission.planner.slot_s
+    v_max, a_max = veh.v_max_mps, veh.a_max_mps2
+    h = flight_height_m(mission, height_m)
+    bits = np.asarray(bits_remaining, dtype=float).reshape(-1)
+    n_sn = channel.n_sensors
+    if bits.shape[0] != n_sn:
+        raise ValueError(f"bits_remaining has {bits.shape[0]} entries for {n_sn} sensors")
+    jam_ids = list(jammer_ids) if jammer_ids is not None else [j.id for j in mission.jammers]
+    corridors = find_corridors(
+        channel,
+        jammers_xyh,
+        h,
+        box=mission.box(),
+        sensor_ids=[s.id for s in mission.sensors],
+        jammer_radius_m=jammer_radius_m,
+        jammer_ids=jam_ids if len(jam_ids) == np.asarray(jammers_xyh).reshape(-1, 3).shape[0] else None,
+    )
+    served = [k for k in range(n_sn) if bits[k] > 0.0 and isinstance(corridors[k], Corridor)]
+    goal = np.asarray(mission.goal, dtype=float)
+    p0 = np.asarray(state.p, dtype=float).reshape(3)
+    order = visit_order(p0[:2], goal[:2], channel.sensor_pos[served, :2], served) if served else ()
+
+    points: list[FloatArray] = [p0[None, :]]
+    owner: list[int] = [-1]  # per slot: SN whose dwell it is, or -1
+    needed = np.zeros(n_sn, dtype=int)
+    cur = p0.copy()
+    # Along-track component of the current velocity starts the first leg.
+    first_target = np.array([*channel.sensor_pos[order[0], :2], h]) if order else goal
+    heading = first_target - cur
+    hn = float(np.linalg.norm(heading))
+    v_start = float(np.dot(state.v, heading) / hn) if hn > 1e-9 else 0.0
+
+    def add(seg: FloatArray, who: int) -> None:
+        if seg.shape[0]:
+            points.append(seg)
+            owner.extend([who] * seg.shape[0])
+
+    for idx, k in enumerate(order):
+        cor = corridors[k]
+        assert isinstance(cor, Corridor)
+        p3 = np.array([channel.sensor_pos[k, 0], channel.sensor_pos[k, 1], h])
+        nxt = np.array([*channel.sensor_pos[order[idx + 1], :2], h]) if idx + 1 < len(order) else goal
+        n_dwell = math.ceil(bits[k] / (channel.min_rate_bps * slot) - 1e-12)
+        inside = bool(cor.contains(cur[:2], tol_m=-1e-6)[0]) and abs(cur[2] - h) < HEIGHT_TOL_M
+        if inside:
+            p2 = np.array([cur[0], cur[1], h])
+        else:
+            t = _enter_param(cor, cur[:2], p3[:2])
+            seg_len = float(np.linalg.norm(p3[:2] - cur[:2]))
+            t = min(t + INSIDE_MARGIN_M / seg_len, 1.0) if seg_len > 1e-9 else 1.0
+            p2 = np.array([*(cur[:2] + t * (p3[:2] - cur[:2])), h])
+        t4 = _exit_param(cor, p3[:2], nxt[:2])
+        out_len = float(np.linalg.norm(nxt[:2] - p3[:2]))
+        t4 = max(t4 - INSIDE_MARGIN_M / out_len, 0.0) if out_len > 1e-9 else 0.0
+        p4 = np.array([*(p3[:2] + t4 * (nxt[:2] - p3[:2])), h])
+        length = float(np.linalg.norm(p3 - p2) + np.linalg.norm(p4 - p3))
+        n_dwell = max(n_dwell, math.ceil(length / (v_max * slot) - 1e-9), 1)
+        needed[k] = n_dwell
+        v_dwell = length / (n_dwell * slot)
+        add(leg_positions(cur, p2, slot, v_max, a_max, v0=v_start, v1=v_dwell), -1)
+        if len(owner) > 1:
+            owner[-1] = k  # p2 (or the point already in the corridor) collects too; slot 0 is the state
+        add(_dwell_positions(p2, p3, p4, n_dwell), k)
+        cur, v_start = p4, v_dwell
+    add(leg_positions(cur, goal, slot, v_max, a_max, v0=v_start, v1=0.0), -1)
+    if points[-1].shape[0] == 0 or not np.allclose(np.vstack(points)[-1], goal):
+        add(goal[None, :], -1)
+
+    pts = np.vstack(points)
+    dwell = np.zeros((n_sn, pts.shape[0]), dtype=bool)
+    own = np.asarray(owner)
+    for k in served:
+        dwell[k] = own == k
+
+    if avoid_obstacles and mission.obstacles:
+        pts = correct_path(pts, mission, obstacle_step_m)
+        pts, dwell = _subdivide(pts, dwell, v_max * slot)
+        pts, dwell = _make_up_dwell(pts, dwell, corridors, needed, h, channel.sensor_pos[:, :2])
+    return InitialPath(
+        t0_s=float(state.t_s),
+        slot_s=slot,
+        positions=pts,
+        dwell=dwell,
+        order=tuple(order),
+        corridors=corridors,
+    )
+
+
+def _make_up_dwell(
+    pts: FloatArray,
+    dwell: NDArray[np.bool_],
+    corridors: tuple[Corridor | Unservable, ...],
+    needed: NDArray[np.int_],
+    h: float,
+    sensor_xy: FloatArray,
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Keep dwell flags only inside the corridor; hover at the best remaining dwell point for any deficit."""
+    for k, cor in enumerate(corridors):
+        if not isinstance(cor, Corridor) or needed[k] <= 0:
+            continue
+        at_h = np.abs(pts[:, 2] - h) < HEIGHT_TOL_M
+        dwell[k] &= cor.contains(pts[:, :2]) & at_h
+        deficit = int(needed[k] - dwell[k].sum())
+        if deficit <= 0:
+            continue
+        idx = np.flatnonzero(dwell[k])
+        if idx.size == 0:
+            continue  # nothing of the corridor is reachable safely; SCA/check will report it
+        gap = pts[idx, :2] - sensor_xy[k]
+        best = int(idx[np.argmin(np.hypot(gap[:, 0], gap[:, 1]))])
+        if best == 0:
+            continue  # slot 0 is the current state; never duplicate it
+        pts = np.insert(pts, best, np.repeat(pts[best : best + 1], deficit, axis=0), axis=0)
+        extra = np.zeros((dwell.shape[0], deficit), dtype=bool)
+        extra[k] = True
+        dwell = np.concatenate([dwell[:, :best], extra, dwell[:, best:]], axis=1)
+    return pts, dwell

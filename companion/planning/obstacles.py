@@ -1,0 +1,257 @@
+"""Obstacle clearance (eq. 44) and the initial-path correction (Algorithm 3, errata: one pass).
+
+An obstacle is a vertical cylinder; a point is safe (44) when it is horizontally at
+least r_safe = radius + safe_distance from the axis, or at least height +
+safe_distance high. The margin of a point is the larger of the two slacks
+(negative = violation). Segments are tested exactly: the part of the segment
+inside the inflated disc (a quadratic in the segment parameter) must lie above
+the inflated top (linear in it).
+
+The correction moves points sideways only, so towers too tall to overfly
+(height + safe > h_max) are flown around just like short ones, and the
+corridor height is kept.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.mission import Mission, Obstacle
+
+__all__ = [
+    "correct_path",
+    "min_clearance_m",
+    "point_margins_m",
+    "segment_clear",
+    "segment_clearance_m",
+    "segments_clear",
+]
+
+FloatArray = NDArray[np.float64]
+
+# Extra lateral margin when a point is pushed clear, so round-off never leaves it on the boundary.
+PUSH_MARGIN_M = 0.5
+# Forward/backward sweeps of the correction before giving up on a path.
+MAX_ROUNDS = 8
+
+
+def _obstacle_arrays(mission: Mission) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(M, 2) centres, (M,) inflated radii r_safe, (M,) inflated tops h + safe_distance."""
+    sd = mission.vehicle.safe_distance_m
+    obs = mission.obstacles
+    centres = np.array([o.center for o in obs], dtype=float).reshape(-1, 2)
+    r_safe = np.array([o.radius_m + sd for o in obs], dtype=float)
+    tops = np.array([o.height_m + sd for o in obs], dtype=float)
+    return centres, r_safe, tops
+
+
+def point_margins_m(points: ArrayLike, mission: Mission) -> FloatArray:
+    """(N, M) eq.-(44) margins: max(horizontal distance - r_safe, h - (height + safe))."""
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    centres, r_safe, tops = _obstacle_arrays(mission)
+    dxy = np.hypot(pts[:, None, 0] - centres[None, :, 0], pts[:, None, 1] - centres[None, :, 1])
+    return np.asarray(np.maximum(dxy - r_safe[None, :], pts[:, None, 2] - tops[None, :]), dtype=float)
+
+
+def min_clearance_m(points: ArrayLike, mission: Mission) -> float:
+    """Smallest eq.-(44) margin over the points and obstacles (negative = violation; inf if none)."""
+    if not mission.obstacles:
+        return math.inf
+    return float(point_margins_m(points, mission).min())
+
+
+def segment_clearance_m(points: ArrayLike, mission: Mission, step_m: float = 0.5) -> float:
+    """:func:`min_clearance_m` over the polyline sampled every ``step_m`` along each segment."""
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    if not mission.obstacles or pts.shape[0] == 0:
+        return math.inf
+    if pts.shape[0] == 1:
+        return min_clearance_m(pts, mission)
+    seg = np.diff(pts, axis=0)
+    n_sub = np.maximum(np.ceil(np.linalg.norm(seg, axis=1) / step_m).astype(int), 1)
+    dense = [pts[:1]]
+    for i in range(seg.shape[0]):
+        t = np.arange(1, n_sub[i] + 1, dtype=float)[:, None] / n_sub[i]
+        dense.append(pts[i] + t * seg[i])
+    return min_clearance_m(np.vstack(dense), mission)
+
+
+def segment_clear(a: ArrayLike, b: ArrayLike, obstacle: Obstacle, safe_distance_m: float) -> bool:
+    """Exact eq.-(44) test of every point of the segment a -> b (3-D) against one obstacle."""
+    pa = np.asarray(a, dtype=float)
+    pb = np.asarray(b, dtype=float)
+    return _segment_clear(
+        pa, pb, obstacle.center, obstacle.radius_m + safe_distance_m, obstacle.height_m + safe_distance_m
+    )
+
+
+def _segment_clear(
+    pa: FloatArray, pb: FloatArray, centre: tuple[float, float] | FloatArray, r_safe: float, top: float
+) -> bool:
+    # Parameter interval where the horizontal distance is below r_safe: |f + t d|^2 < r^2.
+    fx, fy = pa[0] - centre[0], pa[1] - centre[1]
+    dx, dy = pb[0] - pa[0], pb[1] - pa[1]
+    qa = dx * dx + dy * dy
+    qb = 2.0 * (fx * dx + fy * dy)
+    qc = fx * fx + fy * fy - r_safe * r_safe
+    if qa < 1e-18:
+        if qc >= 0.0:
+            return True
+        t_in, t_out = 0.0, 1.0
+    else:
+        disc = qb * qb - 4.0 * qa * qc
+        if disc <= 0.0:
+            return True
+        root = math.sqrt(disc)
+        t_in = max((-qb - root) / (2.0 * qa), 0.0)
+        t_out = min((-qb + root) / (2.0 * qa), 1.0)
+        if t_in >= t_out:
+            return True
+    # Inside the disc for t in (t_in, t_out): safe only if the height there is >= top throughout.
+    h_in = pa[2] + t_in * (pb[2] - pa[2])
+    h_out = pa[2] + t_out * (pb[2] - pa[2])
+    return min(h_in, h_out) >= top
+
+
+def _blocked(p0: ArrayLike, p1: ArrayLike, obs: tuple[FloatArray, FloatArray, FloatArray]) -> NDArray[np.bool_]:
+    """(S, M) exact eq.-(44) violation of segments p0[s] -> p1[s] (S, 3) against every obstacle."""
+    a = np.atleast_2d(np.asarray(p0, dtype=float))
+    b = np.atleast_2d(np.asarray(p1, dtype=float))
+    a, b = np.broadcast_arrays(a, b)
+    centres, r_safe, tops = obs
+    f = a[:, None, :2] - centres[None, :, :]  # (S, M, 2)
+    d = (b - a)[:, :2]  # (S, 2)
+    qa = np.einsum("ij,ij->i", d, d)[:, None]
+    qb = 2.0 * np.einsum("imk,ik->im", f, d)
+    qc = np.einsum("imk,imk->im", f, f) - (r_safe * r_safe)[None, :]
+    point_like = qa < 1e-18
+    disc = qb * qb - 4.0 * qa * qc
+    root = np.sqrt(np.maximum(disc, 0.0))
+    safe_qa = np.where(point_like, 1.0, qa)
+    t_in = np.where(point_like, 0.0, np.maximum((-qb - root) / (2.0 * safe_qa), 0.0))
+    t_out = np.where(point_like, 1.0, np.minimum((-qb + root) / (2.0 * safe_qa), 1.0))
+    crosses = np.where(point_like, qc < 0.0, (disc > 0.0) & (t_in < t_out))
+    dh = (b - a)[:, 2:3]
+    h_low = np.minimum(a[:, 2:3] + t_in * dh, a[:, 2:3] + t_out * dh)
+    return np.asarray(crosses & (h_low < tops[None, :]), dtype=bool)
+
+
+def _blocking(pa: FloatArray, pb: FloatArray, obs: tuple[FloatArray, FloatArray, FloatArray]) -> int:
+    """Index of the first obstacle the segment violates, or -1."""
+    centres, r_safe, tops = obs
+    for m in range(centres.shape[0]):
+        if not _segment_clear(pa, pb, centres[m], float(r_safe[m]), float(tops[m])):
+            return m
+    return -1
+
+
+def segments_clear(points: ArrayLike, mission: Mission) -> bool:
+    """Whether every segment of the polyline (and every point) satisfies eq. (44) exactly."""
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    if not mission.obstacles:
+        return True
+    obs = _obstacle_arrays(mission)
+    if pts.shape[0] == 1:
+        return not bool(_blocked(pts, pts, obs).any())
+    return not bool(_blocked(pts[:-1], pts[1:], obs).any())
+
+
+def _push(
+    anchor: FloatArray,
+    p: FloatArray,
+    other: FloatArray,
+    tangent: FloatArray,
+    m: int,
+    obs: tuple[FloatArray, FloatArray, FloatArray],
+    step_m: float,
+    max_shift_m: float,
+) -> FloatArray:
+    """Move p perpendicular to the path, away from obstacle m, until the segment anchor -> p clears.
+
+    The perpendicular is that of the *original* path's local direction ``tangent``
+    (Algorithm 3 uses the current segment, which spirals outwards when several
+    consecutive points are inside one obstacle; the original direction keeps the
+    pushed points on a consistent side and hugging the obstacle).
+    Algorithm 3's step loop with step ``step_m``, tried on the side away from the
+    obstacle centre and on the other side; the smallest shift wins. A shift that also
+    clears the segment to the other neighbour is preferred (fewer sweeps); failing
+    that, one that clears the anchor segment alone.
+    """
+    centres = obs[0]
+    a = tangent[:2] if math.hypot(tangent[0], tangent[1]) > 1e-9 else p[:2] - anchor[:2]
+    length = math.hypot(a[0], a[1])
+    c = centres[m]
+    if length < 1e-9:
+        # No segment direction (repeated point): push radially out of the obstacle.
+        rad = p[:2] - c
+        nr = math.hypot(rad[0], rad[1])
+        sides = [rad / nr if nr > 1e-9 else np.array([0.0, 1.0])]
+    else:
+        normal = np.array([-a[1], a[0]]) / length
+        side = (c[0] - p[0]) * normal[0] + (c[1] - p[1]) * normal[1]
+        first = -normal if side >= 0.0 else normal
+        sides = [first, -first]
+    n_steps = max(math.ceil(max_shift_m / step_m), 1)
+    shifts = step_m * np.arange(1, n_steps + 1, dtype=float) + PUSH_MARGIN_M
+    cands = []
+    for direction in sides:
+        q = np.repeat(p[None, :], n_steps, axis=0)
+        q[:, :2] += shifts[:, None] * direction[None, :]
+        cands.append(q)
+    q_all = np.concatenate(cands)
+    shift_all = np.concatenate([shifts] * len(sides))
+    ok_anchor = ~_blocked(anchor, q_all, obs).any(axis=1)
+    if not ok_anchor.any():
+        return p
+    idx = np.flatnonzero(ok_anchor)
+    best = int(idx[np.argmin(shift_all[idx])])
+    # Prefer a shift that also clears the segment to the other neighbour, unless that
+    # costs much more (the neighbour may itself be inside an obstacle, about to move).
+    ok_both = ok_anchor & ~_blocked(q_all, other, obs).any(axis=1)
+    if ok_both.any():
+        idx2 = np.flatnonzero(ok_both)
+        both = int(idx2[np.argmin(shift_all[idx2])])
+        if shift_all[both] <= 2.0 * shift_all[best] + 5.0:
+            best = both
+    return np.asarray(q_all[best], dtype=float)
+
+
+def correct_path(points: ArrayLike, mission: Mission, step_m: float = 1.0) -> FloatArray:
+    """Algorithm 3 (errata: one pass per sweep): push path points sideways until every segment clears.
+
+    Forward sweep: for each segment (i-1, i) that violates (44), move point i along the
+    perpendicular of the segment by steps of ``step_m``. Backward sweep: the same for
+    segments (i, i+1), moving point i, so the segment into the fixed goal is fixed
+    too. Sweeps repeat (at most MAX_ROUNDS) until nothing moves. The first point (the
+    current state) and the last point (the goal) never move. Heights are unchanged.
+    """
+    pts = np.array(points, dtype=float, copy=True)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {pts.shape}")
+    if not mission.obstacles or pts.shape[0] < 3:
+        return pts
+    obs = _obstacle_arrays(mission)
+    max_shift = 4.0 * float(obs[1].max()) + 50.0
+    last = pts.shape[0] - 1
+    tangent = np.zeros_like(pts)
+    tangent[1:-1] = pts[2:] - pts[:-2]
+    for _ in range(MAX_ROUNDS):
+        if not _blocked(pts[:-1], pts[1:], obs).any():
+            break
+        moved = False
+        for i in range(1, last):
+            m = _blocking(pts[i - 1], pts[i], obs)
+            if m >= 0:
+                pts[i] = _push(pts[i - 1], pts[i], pts[i + 1], tangent[i], m, obs, step_m, max_shift)
+                moved = True
+        for i in range(last - 1, 0, -1):
+            m = _blocking(pts[i + 1], pts[i], obs)
+            if m >= 0:
+                pts[i] = _push(pts[i + 1], pts[i], pts[i - 1], tangent[i], m, obs, step_m, max_shift)
+                moved = True
+        if not moved:
+            break
+    return pts
