@@ -12,9 +12,10 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from companion import __version__
-from companion.errors import MissionValidationError, UavdcError, exit_code_for
+from companion.errors import MissionValidationError, UavdcError, UsageError, exit_code_for
 
 __all__ = ["build_parser", "main"]
 
@@ -78,6 +79,64 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from companion.mission import load_mission
+    from companion.runtime.simulate import simulate
+
+    mission = load_mission(args.mission)
+    if args.speedup <= 0:
+        raise UsageError("--speedup must be > 0")
+    out = Path(args.out)
+    outcome, summary = simulate(Path(args.mission), mission, out, speedup=args.speedup, autopilot=args.autopilot,
+                                progress=None if args.quiet else sys.stderr)
+    _print_outcome(mission.name, outcome, summary, out)
+    if not args.no_report:
+        _report(out)
+    return 0 if outcome.completed else 1
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from companion.mission import load_mission
+    from companion.runtime.app import RuntimeConfig
+    from companion.runtime.simulate import fly_and_record
+
+    if args.mission is None:
+        raise UsageError("--mission is required (mission upload over MQTT is not available in this version)")
+    mission = load_mission(args.mission)
+    from companion.link.url import parse_link_url
+
+    for url in args.connect:
+        parse_link_url(url)  # bad URLs are bad input (exit 2) before anything starts
+    out = Path(args.out) if args.out else None
+    config = RuntimeConfig(connect=tuple(args.connect), out_dir=out, target_system=args.system,
+                           progress=None if args.quiet else sys.stderr)
+    outcome, summary = asyncio.run(fly_and_record(mission, config))
+    _print_outcome(mission.name, outcome, summary, out)
+    return 0 if outcome.completed else 1
+
+
+def _print_outcome(name: str, outcome: Any, summary: dict[str, Any] | None, out: Path | None) -> None:
+    bits = ", ".join(f"{s['id']} {s['bits_collected'] / 1e3:.0f}/{s['bits_required'] / 1e3:.0f} kbit"
+                     + ("" if s["servable"] else " (unservable)") for s in outcome.sensors)
+    line = f"{name}: {'completed' if outcome.completed else 'NOT completed'} ({outcome.reason}); {bits}"
+    if summary is not None:
+        line += (f"; time {summary.get('mission_time_s', float('nan')):.1f} s, "
+                 f"min clearance {summary.get('min_clearance_m', float('nan')):.1f} m")
+    if out is not None:
+        line += f"; record in {out}"
+    print(line)
+
+
+def _report(out: Path) -> None:
+    try:
+        from companion.review.report import review
+    except ImportError:  # the review module ships with the review feature
+        return
+    review(out, out)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="companion",
@@ -100,6 +159,25 @@ def build_parser() -> argparse.ArgumentParser:
                     help="initial path (default: the mission's planner.initializer)")
     pl.add_argument("--plot", default=None, metavar="PNG", help="also draw the plan to this PNG")
     pl.set_defaults(handler=_cmd_plan)
+
+    sm = sub.add_parser("simulate", help="fly a mission closed-loop against the SITL and write its record")
+    sm.add_argument("mission", metavar="MISSION")
+    sm.add_argument("--out", required=True, help="flight record directory")
+    sm.add_argument("--speedup", type=float, default=1.0, help="simulation speed-up factor (default 1)")
+    sm.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4")
+    sm.add_argument("--no-report", action="store_true", help="skip the HTML report")
+    sm.add_argument("--quiet", action="store_true", help="no progress line")
+    sm.set_defaults(handler=_cmd_simulate)
+
+    rn = sub.add_parser("run", help="fly a mission against a real autopilot (and payload links)")
+    rn.add_argument("--connect", action="append", required=True, metavar="URL",
+                    help="MAVLink link, repeatable: udpin:0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:PORT, "
+                         "/dev/ttyAMA0,921600")
+    rn.add_argument("--mission", default=None, metavar="MISSION")
+    rn.add_argument("--out", default=None, help="flight record directory")
+    rn.add_argument("--system", type=int, default=1, help="the autopilot's MAVLink system id (default 1)")
+    rn.add_argument("--quiet", action="store_true")
+    rn.set_defaults(handler=_cmd_run)
     return p
 
 

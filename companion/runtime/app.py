@@ -1,0 +1,684 @@
+"""The companion process: one flight of one mission, closed loop over MAVLink.
+
+``async with Companion(mission, config) as c: outcome = await c.fly()``.
+
+The companion owns a TaskGroup of named tasks:
+
+* ``link`` — the MAVLink connection (its own receive / heartbeat / tlog tasks);
+* ``setpoints`` — the setpoint stream at ``planner.setpoint_hz`` (never waits for anything);
+* ``replan`` — receding-horizon replanning at ``planner.replan_hz`` in a worker process
+  (Algorithm 5 with the errata: while ‖p − goal‖ > ζ, replan from the current state
+  and the data still missing);
+* ``bearings`` / ``sensors`` — jammer tracking from JAMMER_BEARING, bits from SENSOR_LINK;
+* ``watchdog`` — failsafes: lost telemetry (hold, then RTL), the vehicle leaving
+  OFFBOARD/GUIDED (re-engage after the autopilot's own offboard-loss hold; otherwise
+  stop commanding: never fight the pilot), no valid trajectory (hold);
+* ``progress`` — a readable status line.
+
+The mission sequence itself (preflight → take-off → collect/transit → land) runs
+in :meth:`Companion.fly`. Every phase change and failsafe is an event (logged,
+sent as STATUSTEXT so it is in the tlog, and offered to the ground link).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from companion.errors import LinkError, LinkLost, UavdcError, VehicleError
+from companion.frames import FrameMap, Geodetic
+from companion.link.connection import MavConnection
+from companion.link.dialect import uavdc as mavlink
+from companion.mission import Mission
+from companion.planning.bspline import UniformBSpline
+from companion.planning.types import Corridor, JammerEstimate, PlanResult, Unservable, VehicleState
+from companion.runtime.autopilot import Autopilot, VehicleMode, adapter_for, sleep_until
+from companion.runtime.clock import VehicleClock
+from companion.runtime.guard import SetpointGuard
+from companion.runtime.phases import Event, EventLog, Phase
+from companion.runtime.planner_worker import PlannerWorker, ReplanFailure, ReplanOutcome
+from companion.runtime.setpoints import HoldSource, SetpointStreamer, SplineSource
+
+__all__ = ["Companion", "FlightOutcome", "RuntimeConfig"]
+
+log = logging.getLogger(__name__)
+
+AUTOPILOT_COMPONENT = 1
+# Arrival: Algorithm 5 stops replanning within ζ of the goal.
+GOAL_ZETA_M = 1.5
+GOAL_SPEED_MPS = 0.6
+# Replans start from the commanded state this far ahead, so the new spline is ready before it starts.
+REPLAN_LEAD_S = 0.25
+# Beyond this tracking error the replan starts from the measured state instead of the commanded one.
+REANCHOR_ERROR_M = 4.0
+
+
+@dataclass(frozen=True, slots=True)
+class RuntimeConfig:
+    """How the companion connects and behaves; built once by the CLI."""
+
+    connect: tuple[str, ...]
+    out_dir: Path | None = None
+    target_system: int = 1
+    time_scale: float = 1.0  # the SITL's speedup; 1 on a real vehicle
+    telemetry_timeout_s: float = 1.5  # vehicle seconds without autopilot telemetry -> hold
+    rtl_after_s: float = 10.0  # vehicle seconds of lost telemetry before commanding RTL
+    ready_timeout_s: float = 60.0  # wall seconds to wait for heartbeat, position and origin
+    landing_timeout_s: float = 120.0  # vehicle seconds
+    mission_timeout_s: float | None = None  # vehicle seconds; default from the plan length
+    planner_in_process: bool = False
+    progress: TextIO | None = None
+    progress_period_s: float = 2.0  # wall seconds
+    max_reengage: int = 5
+
+
+@dataclass(slots=True)
+class FlightOutcome:
+    completed: bool
+    reason: str
+    phase: Phase
+    sensors: list[dict[str, Any]] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+
+
+class Companion:
+    def __init__(self, mission: Mission, config: RuntimeConfig,
+                 *, on_event: Callable[[Event], None] | None = None) -> None:
+        self.mission = mission
+        self.config = config
+        self.clock = VehicleClock(time_scale=config.time_scale)
+        self.events = EventLog(self.clock.now)
+        if on_event is not None:
+            self.events.subscribe(on_event)
+        self.events.subscribe(self._log_event)
+        self.guard = SetpointGuard.from_mission(mission)
+        k = len(mission.sensors)
+        self.bits_required = np.array([s.data_bits for s in mission.sensors], dtype=float)
+        self.bits_received = np.zeros(k)
+        self.unservable: dict[int, str] = {}
+        self.target = (config.target_system, AUTOPILOT_COMPONENT)
+        self.conn: MavConnection | None = None
+        self.autopilot: Autopilot | None = None
+        self.streamer: SetpointStreamer | None = None
+        self.frame_map: FrameMap | None = None
+        self.tracker: Any = None
+        self.worker: PlannerWorker | None = None
+        self.last_plan: PlanResult | None = None
+        self.plan_id = 0
+        self.replans = 0
+        self.replans_failed = 0
+        self.solve_ms: list[float] = []
+        self.mode: VehicleMode | None = None
+        self._in_control = False  # True once the vehicle is in OFFBOARD/GUIDED by our request
+        self._mode_change_expected = False
+        self._pilot_took_over: str | None = None
+        self._telemetry_lost_since: float | None = None
+        self._resume_phase: Phase | None = None
+        self._reengage_count = 0
+        self._planner_log: TextIO | None = None
+        self._group: asyncio.TaskGroup | None = None
+        self._tasks: list[asyncio.Task[Any]] = []
+        self._stack = contextlib.AsyncExitStack()
+        self._replan_now = asyncio.Event()
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def __aenter__(self) -> Companion:
+        from companion.estimation.tracker import JammerTracker
+
+        out = self.config.out_dir
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "mission.json").write_text(self.mission.model_dump_json(indent=2))
+            self._planner_log = self._stack.enter_context((out / "planner.jsonl").open("w", buffering=1))
+        self.tracker = JammerTracker(self.mission)
+        from companion.link.clock import LinkClock
+
+        link_clock = LinkClock(monotonic_s=self.clock.local_s)
+        self.conn = await self._stack.enter_async_context(MavConnection(
+            list(self.config.connect), system_id=self.config.target_system, tlog=(out / "flight.tlog") if out else None,
+            clock=link_clock, link_timeout_s=max(self.config.telemetry_timeout_s * 2, 3.0),
+            heartbeat_period_s=1.0 / self.config.time_scale,
+        ))
+        self.worker = await self._stack.enter_async_context(
+            PlannerWorker(self.mission, in_process=self.config.planner_in_process))
+        self._group = await self._stack.enter_async_context(asyncio.TaskGroup())
+        self._spawn(self._sync_loop(), "clock-sync")
+        self._spawn(self._bearing_loop(), "bearings")
+        self._spawn(self._sensor_loop(), "sensors")
+        if self.config.progress is not None:
+            self._spawn(self._progress_loop(self.config.progress), "progress")
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        for t in self._tasks:
+            t.cancel()
+        await self._stack.__aexit__(*exc)  # type: ignore[arg-type]
+
+    def _spawn(self, coro: Any, name: str) -> asyncio.Task[Any]:
+        assert self._group is not None
+        task = self._group.create_task(coro, name=name)
+        self._tasks.append(task)
+        return task
+
+    # ------------------------------------------------------------------ events
+
+    def _log_event(self, ev: Event) -> None:
+        log.info("[%s] %s: %s", ev.phase, ev.kind, ev.text)
+        if self.conn is not None:
+            text = f"uavdc {ev.kind}: {ev.text}"[:50]
+            msg = self.conn.mav.statustext_encode(mavlink.MAV_SEVERITY_INFO, text.encode())
+            # Fire and forget: an event must never block the flight.
+            with contextlib.suppress(RuntimeError):
+                asyncio.get_running_loop().create_task(self._send_quiet(msg))
+
+    async def _send_quiet(self, msg: Any) -> None:
+        if self.conn is not None:
+            with contextlib.suppress(LinkError):
+                await self.conn.send(msg)
+
+    # ------------------------------------------------------------------ telemetry
+
+    def _latest(self, name: str, component: int = AUTOPILOT_COMPONENT) -> Any:
+        assert self.conn is not None
+        rx = self.conn.latest(name, system=self.config.target_system, component=component)
+        return None if rx is None else rx.msg
+
+    async def _sync_loop(self) -> None:
+        assert self.conn is not None
+        while True:
+            try:
+                async for rx in self.conn.messages("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE",
+                                                   system=self.config.target_system,
+                                                   component=AUTOPILOT_COMPONENT):
+                    boot = getattr(rx, "time_boot_ms", None)
+                    if isinstance(boot, int):
+                        self.clock.observe_boot_ms(boot)
+            except LinkLost:
+                await asyncio.sleep(self.clock.wall_s(0.2))
+
+    def measured_state(self) -> VehicleState | None:
+        """The vehicle's state in the mission frame from LOCAL_POSITION_NED (None before the origin is known)."""
+        lp = self._latest("LOCAL_POSITION_NED")
+        if lp is None or self.frame_map is None:
+            return None
+        p = self.frame_map.mission_from_ned([lp.x, lp.y, lp.z])
+        v = self.frame_map.mission_vector_from_ned([lp.vx, lp.vy, lp.vz])
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            return None
+        return VehicleState(t_s=self.clock.now(), p=p, v=v, a=np.zeros(3))
+
+    def telemetry_age_s(self) -> float:
+        assert self.conn is not None
+        age = self.conn.last_heard_s(self.config.target_system, AUTOPILOT_COMPONENT)
+        return math.inf if age is None else age
+
+    async def _bearing_loop(self) -> None:
+        assert self.conn is not None
+        while True:
+            try:
+                async for rx in self.conn.messages("JAMMER_BEARING"):
+                    st = self.measured_state()
+                    if st is not None:
+                        # Receipt time in vehicle seconds: robust to a payload whose clock is not the autopilot's.
+                        self.tracker.update_bearing(st.t_s, rx.jammer_id, rx.bearing_deg, rx.stddev_deg, st.p,
+                                                    elevation_deg=rx.elevation_deg, power_dbm=rx.power_dbm)
+            except LinkLost:
+                await asyncio.sleep(self.clock.wall_s(0.5))
+
+    async def _sensor_loop(self) -> None:
+        assert self.conn is not None
+        k = len(self.mission.sensors)
+        while True:
+            try:
+                async for rx in self.conn.messages("SENSOR_LINK"):
+                    i = int(rx.sensor_id)
+                    bits = float(rx.bits_received)
+                    if 0 <= i < k and math.isfinite(bits) and bits >= 0:
+                        self.bits_received[i] = max(self.bits_received[i], min(bits, 2.0**32))
+            except LinkLost:
+                await asyncio.sleep(self.clock.wall_s(0.5))
+
+    def bits_remaining(self) -> np.ndarray:
+        return np.maximum(self.bits_required - self.bits_received, 0.0)
+
+    # ------------------------------------------------------------------ preflight
+
+    async def _preflight(self) -> None:
+        assert self.conn is not None
+        self.events.enter(Phase.PREFLIGHT, "waiting for the autopilot")
+        peer = await self.conn.wait_heartbeat(self.config.ready_timeout_s, system=self.config.target_system)
+        hb = self._latest("HEARTBEAT")
+        self.autopilot = adapter_for(hb, self.target)
+        self.events.emit("link", f"autopilot {peer.autopilot_name} ({self.autopilot.flavour}) found")
+        origin = await self._wait_origin()
+        home = Geodetic(self.mission.home.lat_deg, self.mission.home.lon_deg, self.mission.home.alt_m)
+        self.frame_map = FrameMap.between(home, origin)
+        await sleep_until(lambda: self.measured_state() is not None and self.clock.synced,
+                          self.config.ready_timeout_s, what="local position")
+        st = self.measured_state()
+        assert st is not None
+        self.events.emit("link", f"vehicle at ({st.p[0]:.1f}, {st.p[1]:.1f}, {st.p[2]:.1f}) in the mission frame")
+        self.streamer = SetpointStreamer(
+            self.conn, self.target, self.guard, self.frame_map, clock=self.clock.now, boot_ms=self.clock.boot_ms,
+            rate_hz=self.mission.planner.setpoint_hz, time_scale=self.config.time_scale, on_guard=self._on_guard,
+        )
+        self._spawn(self.streamer.run(), "setpoints")
+
+    async def _wait_origin(self) -> Geodetic:
+        """The vehicle's local-frame origin: GPS_GLOBAL_ORIGIN, else HOME_POSITION (asked for if silent)."""
+        assert self.conn is not None
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.config.ready_timeout_s
+        asked = -math.inf
+        while loop.time() < deadline:
+            org = self._latest("GPS_GLOBAL_ORIGIN")
+            if org is not None:
+                return Geodetic(org.latitude * 1e-7, org.longitude * 1e-7, org.altitude * 1e-3)
+            home = self._latest("HOME_POSITION")
+            if home is not None and loop.time() - asked > 0.5:
+                # HOME_POSITION's x, y, z is home in the local frame: origin = home shifted back.
+                g = Geodetic(home.latitude * 1e-7, home.longitude * 1e-7, home.altitude * 1e-3)
+                from companion.frames import LocalFrame
+
+                return LocalFrame(g).geodetic_from_ned([-home.x, -home.y, -home.z])
+            if loop.time() - asked > 2.0:
+                asked = loop.time()
+                for msg_id in (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, mavlink.MAVLINK_MSG_ID_HOME_POSITION):
+                    with contextlib.suppress(UavdcError):
+                        await self.conn.command_long(self.target, mavlink.MAV_CMD_REQUEST_MESSAGE, [msg_id],
+                                                     timeout_s=0.5, retries=0)
+            await asyncio.sleep(0.05)
+        raise VehicleError(f"no GPS_GLOBAL_ORIGIN or HOME_POSITION within {self.config.ready_timeout_s:g} s")
+
+    # ------------------------------------------------------------------ take-off
+
+    def _vertical_spline(self, st: VehicleState, h_to: float) -> UniformBSpline:
+        """A trapezoidal climb/descent at the vehicle's own position, as a spline from the current state."""
+        v = min(3.0, self.mission.vehicle.v_max_mps)
+        a = min(1.5, self.mission.vehicle.a_max_mps2)
+        dh = h_to - st.p[2]
+        dist = abs(dh)
+        t_acc = v / a
+        if dist < v * t_acc:
+            t_acc = math.sqrt(dist / a)
+            v = a * t_acc
+        t_total = 2 * t_acc + max(0.0, (dist - v * t_acc) / v)
+        dt = 0.25
+        ts = np.arange(0.0, t_total + 2 * dt, dt)
+
+        def s_of(t: float) -> float:
+            if t < t_acc:
+                return 0.5 * a * t * t
+            if t < t_total - t_acc:
+                return 0.5 * a * t_acc**2 + v * (t - t_acc)
+            r = max(0.0, t_total - t)
+            return dist - 0.5 * a * r * r
+
+        pts = np.array([[st.p[0], st.p[1], st.p[2] + math.copysign(s_of(t), dh)] for t in ts])
+        return UniformBSpline.from_points(pts, st.t_s, dt, start_state=(st.p, np.zeros(3), np.zeros(3)))
+
+    async def _takeoff(self) -> None:
+        assert self.autopilot is not None and self.streamer is not None and self.conn is not None
+        ap = self.autopilot
+        h = self.mission.takeoff_h_m
+        st = self.measured_state()
+        assert st is not None
+        self.events.enter(Phase.TAKEOFF, f"climbing to {h:g} m")
+        ground = (float(st.p[0]), float(st.p[1]), float(st.p[2]))
+        if ap.needs_setpoint_prestream:
+            self.streamer.set_source(HoldSource(ground, near_ground_ok=True))
+            self.streamer.enabled = True
+            await asyncio.sleep(self.clock.wall_s(1.2))  # PX4 wants > 2 Hz for >= 1 s before OFFBOARD
+        await self._engage()
+        await ap.arm(self.conn)
+        if ap.climbs_with_setpoints:
+            st = self.measured_state()
+            assert st is not None
+            self.streamer.set_source(SplineSource(self._vertical_spline(st, h), near_ground_ok=True))
+        else:
+            await ap.takeoff(self.conn, h)
+        await sleep_until(lambda: (s := self.measured_state()) is not None and s.p[2] >= h - 0.7
+                          and float(np.linalg.norm(s.v)) < 1.0,
+                          self.clock.wall_s(60.0 + 3 * h), what=f"take-off to {h:g} m")
+        st = self.measured_state()
+        assert st is not None
+        hold = (float(st.p[0]), float(st.p[1]), h)
+        if not ap.climbs_with_setpoints:
+            self.streamer.set_source(HoldSource(hold))
+            self.streamer.enabled = True
+        self.events.emit("flight", f"at take-off height {st.p[2]:.1f} m")
+
+    async def _engage(self) -> None:
+        """Put the autopilot in our control mode (OFFBOARD / GUIDED), retrying while it refuses."""
+        assert self.autopilot is not None and self.conn is not None
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + 10.0
+        self._mode_change_expected = True
+        try:
+            while True:
+                try:
+                    await self.autopilot.enter_control_mode(self.conn)
+                    break
+                except VehicleError as exc:
+                    if loop.time() > deadline:
+                        raise
+                    self.events.emit("vehicle", f"{exc}; retrying")
+                    await asyncio.sleep(0.5)
+            await sleep_until(lambda: (m := self._mode()) is not None and m.ours, 5.0, what="control mode")
+        finally:
+            self._mode_change_expected = False
+        self._in_control = True
+
+    def _mode(self) -> VehicleMode | None:
+        hb = self._latest("HEARTBEAT")
+        if hb is None or self.autopilot is None:
+            return None
+        return self.autopilot.decode_mode(hb)
+
+    # ------------------------------------------------------------------ planning
+
+    def _planner_jammers(self, t_s: float) -> list[JammerEstimate]:
+        if not self.mission.jammers:
+            return []
+        out: list[JammerEstimate] = self.tracker.estimates(t_s)
+        return out
+
+    def _replan_start(self) -> VehicleState | None:
+        """Commanded state REPLAN_LEAD_S ahead (no jump), or the measured state if tracking is poor."""
+        meas = self.measured_state()
+        if meas is None or self.streamer is None:
+            return None
+        t = self.clock.now() + REPLAN_LEAD_S
+        src = self.streamer.source
+        if src is not None:
+            p, v, a = src.at(t)
+            err = float(np.linalg.norm(np.asarray(p) - meas.p))
+            if err <= REANCHOR_ERROR_M:
+                return VehicleState(t_s=t, p=np.array(p), v=np.array(v), a=np.array(a))
+        return VehicleState(t_s=t, p=meas.p + meas.v * REPLAN_LEAD_S, v=meas.v, a=np.zeros(3))
+
+    async def _replan_once(self) -> bool:
+        """One receding-horizon step; True when a new valid trajectory was adopted."""
+        assert self.worker is not None and self.streamer is not None
+        start = self._replan_start()
+        if start is None:
+            return False
+        jammers = self._planner_jammers(start.t_s)
+        outcome = await self.worker.replan(start, jammers, self.bits_remaining())
+        self.replans += 1
+        if isinstance(outcome, ReplanFailure):
+            self.replans_failed += 1
+            self.events.emit("replan", f"failed: {outcome.reason}; keeping the last trajectory")
+            self._write_planner_log(start, None, jammers, outcome)
+            return False
+        res = outcome.result
+        self.solve_ms.append(res.stats.ms)
+        self._note_unservable(res)
+        self._write_planner_log(start, res, jammers, outcome)
+        if not res.feasible:
+            self.replans_failed += 1
+            self.events.emit("replan", "infeasible: " + "; ".join(res.reasons[:3]) + "; keeping the last trajectory")
+            return False
+        now = self.clock.now()
+        if now > start.t_s + 1.0:  # arrived long after its start: continuing from it would jump
+            self.events.emit("replan", f"late by {now - start.t_s:.2f} s; discarded")
+            return False
+        tr = res.trajectory
+        spline = UniformBSpline.from_points(tr.p, float(tr.t_s[0]), tr.slot_s, start_state=(start.p, start.v, start.a))
+        self.plan_id += 1
+        self.last_plan = res
+        if self.streamer.enabled:
+            self.streamer.set_source(SplineSource(spline, plan_id=self.plan_id))
+        return True
+
+    def _note_unservable(self, res: PlanResult) -> None:
+        for c in res.corridors:
+            if isinstance(c, Unservable) and self.bits_remaining()[c.sensor_index] > 0:
+                if c.sensor_index not in self.unservable:
+                    self.events.emit("sensor", f"{c.sensor_id} unservable: {c.reason}")
+                self.unservable[c.sensor_index] = c.reason
+            elif isinstance(c, Corridor) and c.sensor_index in self.unservable:
+                self.events.emit("sensor", f"{c.sensor_id} servable again")
+                del self.unservable[c.sensor_index]
+
+    def _write_planner_log(self, start: VehicleState, res: PlanResult | None, jammers: list[JammerEstimate],
+                           outcome: ReplanOutcome | ReplanFailure) -> None:
+        if self._planner_log is None:
+            return
+        doc: dict[str, Any] = {
+            "t_s": round(start.t_s, 3),
+            "solve_ms": round(res.stats.ms if res else outcome.wall_ms, 3),
+            "iterations": res.stats.iterations if res else 0,
+            "status": (res.stats.status if res.feasible else "infeasible") if res else "failed",
+            "objective": res.stats.objective if res and math.isfinite(res.stats.objective) else None,
+            "initializer": res.stats.initializer if res else self.mission.planner.initializer,
+            "feasible": bool(res.feasible) if res else False,
+            "reasons": list(res.reasons) if res else [getattr(outcome, "reason", "")],
+            "corridors": [
+                {"sensor_id": c.sensor_id, "height_m": c.height_m, "polygon": np.round(c.polygon, 2).tolist()}
+                if isinstance(c, Corridor) else {"sensor_id": c.sensor_id, "unservable": c.reason, "polygon": []}
+                for c in (res.corridors if res else ())
+            ],
+            "path": np.round(np.column_stack([res.trajectory.t_s, res.trajectory.p]), 3).tolist() if res else [],
+            "jammers": [
+                {"id": self.mission.jammers[j.index].id, "position": np.round(j.position, 2).tolist(),
+                 "velocity": np.round(j.velocity, 3).tolist(), "radius_m": round(float(j.radius_m), 2),
+                 "cov": np.round(j.cov[:2, :2], 3).tolist()}
+                for j in jammers
+            ],
+            "bits_remaining": self.bits_remaining().tolist(),
+        }
+        self._planner_log.write(json.dumps(doc, allow_nan=False) + "\n")
+
+    async def _replan_loop(self) -> None:
+        period = 1.0 / self.mission.planner.replan_hz
+        while True:
+            if self.events.phase in (Phase.TAKEOFF, Phase.COLLECT, Phase.TRANSIT) and self._in_control:
+                try:
+                    await self._replan_once()
+                except Exception as exc:  # planner trouble never ends the flight
+                    self.replans_failed += 1
+                    self.events.emit("replan", f"error {type(exc).__name__}: {exc}")
+            self._replan_now.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._replan_now.wait(), self.clock.wall_s(period))
+
+    def _on_guard(self, reason: str) -> None:
+        self.events.emit("guard", f"setpoint refused ({reason}); holding")
+        self._replan_now.set()
+
+    # ------------------------------------------------------------------ watchdog / failsafes
+
+    async def _watchdog(self) -> None:
+        assert self.streamer is not None and self.autopilot is not None and self.conn is not None
+        cfg = self.config
+        while True:
+            await asyncio.sleep(self.clock.wall_s(0.1))
+            age = self.telemetry_age_s()
+            phase = self.events.phase
+            if phase in (Phase.DONE, Phase.ABORT):
+                continue
+            if age > cfg.telemetry_timeout_s:
+                if self._telemetry_lost_since is None:
+                    self._telemetry_lost_since = self.clock.now() - age
+                    self._resume_phase = phase if phase in (Phase.COLLECT, Phase.TRANSIT) else None
+                    c = self.streamer.commanded
+                    if c is not None and self.streamer.enabled:
+                        self.streamer.set_source(HoldSource(c.p, near_ground_ok=phase == Phase.TAKEOFF))
+                    if phase in (Phase.COLLECT, Phase.TRANSIT, Phase.TAKEOFF):
+                        self.events.enter(Phase.HOLD, f"telemetry lost for {age:.1f} s; holding position")
+                lost_for = self.clock.now() - self._telemetry_lost_since
+                if lost_for > cfg.rtl_after_s and self.events.phase == Phase.HOLD:
+                    self.events.enter(Phase.RTL, f"telemetry lost for {lost_for:.0f} s; return to launch")
+                    self.streamer.enabled = False
+                    self._spawn(self._blind_rtl(), "blind-rtl")
+                continue
+            if self._telemetry_lost_since is not None:
+                self.events.emit("link", "telemetry back")
+                self._telemetry_lost_since = None
+                if self.events.phase == Phase.HOLD and self._resume_phase is not None:
+                    self.events.enter(self._resume_phase, "resuming after telemetry loss")
+                    self._replan_now.set()
+            mode = self._mode()
+            if mode is None or not self._in_control or self._mode_change_expected:
+                continue
+            if not mode.ours and self.events.phase in (Phase.TAKEOFF, Phase.COLLECT, Phase.TRANSIT, Phase.HOLD):
+                if mode.failsafe_hold and self._reengage_count < cfg.max_reengage:
+                    self._reengage_count += 1
+                    self.events.emit("failsafe", f"vehicle fell back to {mode.name} (setpoints lost?); re-engaging")
+                    self._spawn(self._reengage(), f"reengage-{self._reengage_count}")
+                    self._in_control = False
+                else:
+                    self._pilot_took_over = mode.name
+                    self.streamer.enabled = False
+                    self._in_control = False
+                    self.events.enter(Phase.ABORT, f"vehicle switched to {mode.name} by someone else; "
+                                                   "stopped commanding")
+
+    async def _reengage(self) -> None:
+        assert self.streamer is not None
+        st = self.measured_state()
+        if st is not None:
+            self.streamer.set_source(HoldSource((float(st.p[0]), float(st.p[1]), float(st.p[2]))))
+        self.streamer.enabled = True
+        await asyncio.sleep(self.clock.wall_s(1.2))
+        try:
+            await self._engage()
+        except UavdcError as exc:
+            self.events.emit("failsafe", f"could not re-engage: {exc}")
+            self._in_control = True  # lets the watchdog judge the mode again (and count the attempt)
+            return
+        self.events.emit("failsafe", "back in control")
+        self._replan_now.set()
+
+    async def _blind_rtl(self) -> None:
+        assert self.autopilot is not None and self.conn is not None
+        while self.events.phase == Phase.RTL:
+            try:
+                await self.autopilot.rtl(self.conn)
+                self.events.emit("failsafe", "RTL accepted")
+                return
+            except UavdcError as exc:
+                self.events.emit("failsafe", f"RTL not confirmed ({exc}); retrying")
+            await asyncio.sleep(self.clock.wall_s(2.0))
+
+    # ------------------------------------------------------------------ the flight
+
+    def _collect_phase(self) -> Phase:
+        """COLLECT while inside the corridor of an SN that still needs data, else TRANSIT."""
+        st = self.measured_state()
+        plan = self.last_plan
+        if st is None or plan is None:
+            return Phase.TRANSIT
+        rem = self.bits_remaining()
+        for c in plan.corridors:
+            if isinstance(c, Corridor) and rem[c.sensor_index] > 0 and bool(c.contains(st.p[:2])[0]):
+                return Phase.COLLECT
+        return Phase.TRANSIT
+
+    def _arrived(self) -> bool:
+        st = self.measured_state()
+        if st is None:
+            return False
+        goal = np.asarray(self.mission.goal)
+        done_or_skipped = all(r <= 0 or i in self.unservable for i, r in enumerate(self.bits_remaining()))
+        return (done_or_skipped and float(np.linalg.norm(st.p - goal)) <= GOAL_ZETA_M
+                and float(np.linalg.norm(st.v)) <= GOAL_SPEED_MPS)
+
+    async def fly(self) -> FlightOutcome:
+        """Fly the mission; returns the outcome (never raises for flight events)."""
+        try:
+            await self._preflight()
+            assert self.streamer is not None
+            self._spawn(self._watchdog(), "watchdog")
+            self._spawn(self._replan_loop(), "replan")
+            await self._takeoff()
+            self.events.enter(self._collect_phase(), "mission started")
+            self._replan_now.set()
+            await self._mission_loop()
+        except (UavdcError, TimeoutError) as exc:
+            reason = str(exc) or type(exc).__name__
+            self.events.emit("error", reason)
+            if self.events.phase not in (Phase.DONE, Phase.ABORT, Phase.IDLE):
+                with contextlib.suppress(Exception):
+                    self.events.enter(Phase.ABORT, reason)
+            return self._outcome(False, reason)
+        completed = self.events.phase == Phase.DONE and self._pilot_took_over is None
+        return self._outcome(completed, "mission complete" if completed else f"ended in {self.events.phase}")
+
+    async def _mission_loop(self) -> None:
+        assert self.autopilot is not None and self.conn is not None and self.streamer is not None
+        t_start = self.clock.now()
+        limit = self.config.mission_timeout_s
+        while True:
+            await asyncio.sleep(self.clock.wall_s(0.1))
+            phase = self.events.phase
+            if phase == Phase.ABORT:
+                await self._wait_landed_or_timeout()
+                return
+            if phase == Phase.RTL:
+                await self._wait_landed_or_timeout()
+                with contextlib.suppress(Exception):
+                    self.events.enter(Phase.DONE, "landed after RTL")
+                return
+            if phase in (Phase.COLLECT, Phase.TRANSIT):
+                if self._arrived():
+                    break
+                self.events.enter(self._collect_phase())
+            if limit is None and self.last_plan is not None:
+                limit = max(120.0, 3.0 * self.last_plan.trajectory.n_slots * self.last_plan.trajectory.slot_s)
+            if limit is not None and self.clock.now() - t_start > limit:
+                raise VehicleError(f"mission not finished after {limit:.0f} s")
+        self.events.enter(Phase.LAND, "at the goal")
+        self._mode_change_expected = True
+        await self.autopilot.land(self.conn)
+        self.streamer.enabled = False
+        self._in_control = False
+        await self._wait_landed_or_timeout()
+        self.events.enter(Phase.DONE, "landed and disarmed")
+
+    async def _wait_landed_or_timeout(self) -> None:
+        def landed() -> bool:
+            hb = self._latest("HEARTBEAT")
+            ext = self._latest("EXTENDED_SYS_STATE")
+            disarmed = hb is not None and not (hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            on_ground = ext is not None and ext.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+            return disarmed and (on_ground or ext is None)
+
+        await sleep_until(landed, self.clock.wall_s(self.config.landing_timeout_s), poll_s=0.05, what="landing")
+
+    def _outcome(self, completed: bool, reason: str) -> FlightOutcome:
+        sensors = []
+        for i, s in enumerate(self.mission.sensors):
+            sensors.append({"id": s.id, "servable": i not in self.unservable, "reason": self.unservable.get(i),
+                            "bits_required": s.data_bits, "bits_collected": float(self.bits_received[i])})
+        return FlightOutcome(completed=completed, reason=reason, phase=self.events.phase, sensors=sensors,
+                             events=list(self.events.history))
+
+    # ------------------------------------------------------------------ progress
+
+    async def _progress_loop(self, out: TextIO) -> None:
+        while True:
+            await asyncio.sleep(self.config.progress_period_s)
+            st = self.measured_state()
+            pos = "(-)" if st is None else f"({st.p[0]:6.1f}, {st.p[1]:6.1f}, {st.p[2]:5.1f})"
+            bits = " ".join(f"{s.id} {self.bits_received[i] / 1e3:.0f}/{s.data_bits / 1e3:.0f}k"
+                            for i, s in enumerate(self.mission.sensors))
+            ms = f"{self.solve_ms[-1]:.1f} ms" if self.solve_ms else "-"
+            print(f"t={self.clock.now():6.1f}s {self.events.phase:<8} {pos} {bits} replan {ms}", file=out,
+                  flush=True)
+
+
+def default_progress() -> TextIO:
+    return sys.stderr

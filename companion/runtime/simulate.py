@@ -1,0 +1,98 @@
+"""``companion simulate`` and ``companion run``: a whole flight and its record.
+
+``simulate`` starts the SITL as a separate process on a free loopback UDP port
+(a real peer on a real socket, running on its own core) and flies the mission
+against it; ``run`` flies against whatever autopilot the URLs name. Both write
+the flight record of spec §5 into ``--out``: ``flight.tlog`` and
+``planner.jsonl`` while flying, then ``summary.json`` computed from them by the
+review code, then the report.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any, TextIO
+
+from companion.errors import UavdcError
+from companion.mission import Mission
+from companion.runtime.app import Companion, FlightOutcome, RuntimeConfig
+
+__all__ = ["fly_and_record", "free_udp_port", "simulate"]
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def sitl_process(mission_path: Path, port: int, *, speedup: float, autopilot: str,
+                 extra: list[str] | None = None, log: Path | None = None) -> Any:
+    """The SITL as a child process; stopped (SIGINT, then kill) on exit."""
+    cmd = [sys.executable, "-m", "sitl", "--mission", str(mission_path), "--listen", f"udp:127.0.0.1:{port}",
+           "--speedup", str(speedup), "--autopilot", autopilot, *(extra or [])]
+    out = log.open("w") if log is not None else subprocess.DEVNULL
+    proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5)
+        if log is not None and hasattr(out, "close"):
+            out.close()
+
+
+async def fly_and_record(mission: Mission, config: RuntimeConfig) -> tuple[FlightOutcome, dict[str, Any] | None]:
+    """Fly, then compute ``summary.json`` (and the report) from the record when ``out_dir`` is set."""
+    async with Companion(mission, config) as companion:
+        outcome = await companion.fly()
+        stats = companion.streamer.interval_stats_ms() if companion.streamer else {}
+        replans, failed = companion.replans, companion.replans_failed
+    summary = None
+    if config.out_dir is not None:
+        summary = write_summary(config.out_dir, mission, outcome, extra={
+            "replans_failed": failed, "replans_attempted": replans, "time_scale": config.time_scale,
+            "setpoint_interval_ms_companion": stats,
+        })
+    return outcome, summary
+
+
+def write_summary(out: Path, mission: Mission, outcome: FlightOutcome, *, extra: dict[str, Any]) -> dict[str, Any]:
+    from companion.review.summary import compute_summary
+
+    known = {"completed": outcome.completed, "outcome": outcome.reason, "final_phase": str(outcome.phase),
+             "sensors": outcome.sensors, **extra,
+             "events": [{"t_s": round(e.t_s, 3), "kind": e.kind, "text": e.text} for e in outcome.events]}
+    summary = compute_summary(out, mission=mission, extra=known)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
+    return summary
+
+
+def simulate(mission_path: Path, mission: Mission, out: Path, *, speedup: float, autopilot: str,
+             progress: TextIO | None, sitl_args: list[str] | None = None,
+             planner_in_process: bool = False) -> tuple[FlightOutcome, dict[str, Any] | None]:
+    """Start the SITL, fly the mission closed-loop, write the record. Blocking (runs its own event loop)."""
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_udp_port()
+    config = RuntimeConfig(connect=(f"udpout:127.0.0.1:{port}",), out_dir=out, time_scale=speedup,
+                           progress=progress, planner_in_process=planner_in_process)
+    with sitl_process(mission_path, port, speedup=speedup, autopilot=autopilot, extra=sitl_args,
+                      log=out / "sitl.log") as proc:
+        result = asyncio.run(fly_and_record(mission, config))
+        if proc.poll() is not None and proc.returncode not in (0, -signal.SIGINT):
+            raise UavdcError(f"the SITL exited with code {proc.returncode} (see {out / 'sitl.log'})")
+    return result
