@@ -1,0 +1,112 @@
+"""The setpoint streamer (in-memory sender) and the vehicle clock."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from companion.frames import FrameMap, Geodetic, LocalFrame
+from companion.link.dialect import uavdc as mavlink
+from companion.mission import load_mission
+from companion.planning.bspline import UniformBSpline
+from companion.runtime.clock import VehicleClock
+from companion.runtime.guard import SetpointGuard
+from companion.runtime.setpoints import TYPE_MASK_POS_VEL_ACC_YAW, HoldSource, SetpointStreamer, SplineSource
+
+ROOT = Path(__file__).resolve().parents[2]
+MISSION = load_mission(ROOT / "missions" / "paper-static-jamming.json")
+
+
+class MemorySender:
+    def __init__(self) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+        self.sent: list[Any] = []
+
+    async def send(self, msg: Any) -> None:
+        self.sent.append(msg)
+
+
+def _streamer(clock: list[float], frame_map: FrameMap, sender: MemorySender) -> SetpointStreamer:
+    return SetpointStreamer(sender, (1, 1), SetpointGuard.from_mission(MISSION), frame_map,
+                            clock=lambda: clock[0], boot_ms=lambda: int(clock[0] * 1000), rate_hz=50.0,
+                            time_scale=10.0)
+
+
+def _vehicle_frame() -> FrameMap:
+    home = Geodetic(MISSION.home.lat_deg, MISSION.home.lon_deg, MISSION.home.alt_m)
+    origin = LocalFrame(home).geodetic_from_mission([MISSION.start[0], MISSION.start[1], 0.0])
+    return FrameMap.between(home, origin)
+
+
+async def test_streams_spline_in_vehicle_ned_with_pos_vel_acc() -> None:
+    clock = [0.0]
+    sender = MemorySender()
+    fm = _vehicle_frame()
+    s = _streamer(clock, fm, sender)
+    pts = np.array([[0.0, 0.0, 30.0], [5.0, 0.0, 30.0], [10.0, 0.0, 30.0], [15.0, 0.0, 30.0], [20.0, 0.0, 30.0]])
+    s.set_source(SplineSource(UniformBSpline.from_points(pts, 0.0, 1.0)))
+    s.enabled = True
+    task = asyncio.create_task(s.run())
+    for _ in range(20):
+        clock[0] += 0.05
+        await asyncio.sleep(0.003)
+    task.cancel()
+    msg = sender.sent[-1]
+    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and msg.type_mask == TYPE_MASK_POS_VEL_ACC_YAW
+    assert msg.z == pytest.approx(-30.0, abs=1e-3)  # h up -> NED down
+    assert msg.vx == pytest.approx(5.0, rel=0.05)  # 5 m per 1 s slot, north
+    assert msg.yaw == pytest.approx(0.0, abs=1e-6)  # yaw along the velocity: north
+    assert len(sender.sent) >= 10
+    assert s.commanded is not None and s.commanded.p[0] > 0
+
+
+async def test_guard_refusal_holds_last_safe_point() -> None:
+    clock = [0.0]
+    sender = MemorySender()
+    reasons: list[str] = []
+    s = _streamer(clock, _vehicle_frame(), sender)
+    s._on_guard = reasons.append
+    s.set_source(HoldSource((200.0, 0.0, 30.0)))
+    s.enabled = True
+    await s._tick(0.0)
+    s.set_source(HoldSource((120.0, 5.0, 30.0)))  # the axis of a 250 m tower
+    await s._tick(0.02)
+    await s._tick(0.04)
+    assert reasons and "inside obstacle" in reasons[0]
+    assert s.refused == 1
+    last = sender.sent[-1]
+    assert (last.x, last.y) != (0.0, 0.0)
+    assert s.commanded is not None and s.commanded.p == (200.0, 0.0, 30.0)
+    assert isinstance(s.source, HoldSource) and s.source.p == (200.0, 0.0, 30.0)
+
+
+async def test_disabled_streamer_sends_nothing() -> None:
+    clock = [0.0]
+    sender = MemorySender()
+    s = _streamer(clock, _vehicle_frame(), sender)
+    s.set_source(HoldSource((200.0, 0.0, 30.0)))
+    task = asyncio.create_task(s.run())
+    await asyncio.sleep(0.02)
+    task.cancel()
+    assert sender.sent == []
+
+
+def test_vehicle_clock_syncs_to_boot_time_and_resyncs_on_reboot() -> None:
+    mono = [100.0]
+    c = VehicleClock(time_scale=2.0, monotonic=lambda: mono[0])
+    assert not c.synced
+    c.observe_boot_ms(50_000)
+    assert c.now() == pytest.approx(50.0)
+    mono[0] += 1.0  # one wall second = two vehicle seconds
+    assert c.now() == pytest.approx(52.0)
+    c.observe_boot_ms(51_900)  # a delayed stamp: keeps the tighter offset
+    assert c.now() == pytest.approx(52.0)
+    c.observe_boot_ms(1_000)  # the autopilot rebooted
+    assert c.now() == pytest.approx(1.0) and c.resyncs == 1
+    assert math.isclose(c.wall_s(4.0), 2.0)
