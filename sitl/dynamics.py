@@ -31,6 +31,7 @@ class ControllerGains:
     kv_per_s: float = 3.0
     ki_per_s2: float = 0.3
     drag_per_s: float = 0.1
+    brake_fraction: float = 0.5
     # Velocity limits (PX4's MPC_Z_VEL_MAX_UP/DN-like): climbs and descents are slower than cruise.
     v_up_max_mps: float = 3.0
     v_down_max_mps: float = 1.5
@@ -71,14 +72,23 @@ class PointMass:
     def reset_integrator(self) -> None:
         self._integral = np.zeros(3)
 
+    def _position_correction(self, err: FloatArray) -> FloatArray:
+        """Kp·e near the target, √(2·a_brake·|e|) far from it (a square-root controller, as ArduPilot's):
+        the speed it asks for can always be braked at half a_max, so large steps do not overshoot."""
+        d = float(np.linalg.norm(err))
+        if d < 1e-9:
+            return np.zeros(3)
+        speed = min(self.gains.kp_per_s * d, math.sqrt(2.0 * self.gains.brake_fraction * self.a_max_mps2 * d))
+        return err * (speed / d)
+
     def _velocity_reference(self, t: Target) -> FloatArray:
         """v_ref from the velocity feed-forward and the position error; NaN axes are not tracked."""
         v_ref = np.zeros(3)
         if t.velocity_ned is not None:
             v_ref = np.nan_to_num(np.asarray(t.velocity_ned, dtype=float), nan=0.0)
         if t.position_ned is not None:
-            err = np.asarray(t.position_ned, dtype=float) - self.position_ned
-            v_ref = v_ref + self.gains.kp_per_s * np.nan_to_num(err, nan=0.0)
+            err = np.nan_to_num(np.asarray(t.position_ned, dtype=float) - self.position_ned, nan=0.0)
+            v_ref = v_ref + self._position_correction(err)
         horiz = _clip_norm(v_ref[:2], self.v_max_mps)
         # Climb/descent limits as PX4's MPC_Z_VEL_MAX_*, raised to a streamed vertical velocity (<= v_max).
         up, down = self.gains.v_up_max_mps, self.gains.v_down_max_mps

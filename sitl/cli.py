@@ -1,0 +1,106 @@
+"""``uavdc-sitl``: the SITL alone, or only its payloads (spec §3)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import signal
+import sys
+from collections.abc import Sequence
+
+from companion.errors import UavdcError, UsageError, exit_code_for
+from companion.mission import Faults, Mission, load_mission
+from sitl.payloads_only import PayloadsOnly, parse_udp_url
+from sitl.server import Sitl
+
+__all__ = ["build_parser", "main"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavdc-sitl", description="Pure-Python PX4/ArduPilot SITL with payloads.")
+    p.add_argument("--mission", required=True, help="mission file (JSON)")
+    p.add_argument("--listen", default="udp:127.0.0.1:14540", help="udp:HOST:PORT to bind (default %(default)s)")
+    p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--seed", type=int, default=None, help="overrides sim.seed")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--payloads-only", action="store_true", help="serve only SENSOR_LINK and JAMMER_BEARING")
+    p.add_argument("--vehicle", default=None, help="autopilot URL for --payloads-only (udpout:H:P or udpin:H:P)")
+    g = p.add_argument_group("faults (override mission sim.faults)")
+    g.add_argument("--loss", type=float, default=None)
+    g.add_argument("--loss-up", type=float, default=None)
+    g.add_argument("--loss-down", type=float, default=None)
+    g.add_argument("--latency-ms", type=float, default=None)
+    g.add_argument("--jitter-ms", type=float, default=None)
+    g.add_argument("--duplicate", type=float, default=None)
+    return p
+
+
+def _faults(mission: Mission, args: argparse.Namespace) -> Faults:
+    base = mission.sim.faults if mission.sim is not None else Faults()
+    updates = {
+        k: v
+        for k, v in {
+            "loss": args.loss,
+            "loss_up": args.loss_up,
+            "loss_down": args.loss_down,
+            "latency_ms": args.latency_ms,
+            "latency_jitter_ms": args.jitter_ms,
+            "duplicate": args.duplicate,
+        }.items()
+        if v is not None
+    }
+    try:
+        return Faults.model_validate({**base.model_dump(), **updates})
+    except ValueError as exc:
+        raise UsageError(f"bad fault option: {exc}") from exc
+
+
+async def _run(args: argparse.Namespace) -> int:
+    mission = load_mission(args.mission)
+    _, listen = parse_udp_url(args.listen)
+    if args.speedup <= 0:
+        raise UsageError("--speedup must be > 0")
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError):
+            loop.add_signal_handler(sig, stop.set)
+    if args.payloads_only:
+        if not args.vehicle:
+            raise UsageError("--payloads-only needs --vehicle URL")
+        async with PayloadsOnly(mission, vehicle_url=args.vehicle, listen=listen, seed=args.seed):
+            print(f"uavdc-sitl: payloads on udp:{listen[0]}:{listen[1]}", file=sys.stderr, flush=True)
+            await stop.wait()
+        return 0
+    async with Sitl(
+        mission,
+        listen=listen,
+        speedup=args.speedup,
+        autopilot=args.autopilot,
+        seed=args.seed,
+        faults=_faults(mission, args),
+    ) as sitl:
+        print(f"uavdc-sitl: {args.autopilot} on udp:{listen[0]}:{sitl.port}", file=sys.stderr, flush=True)
+        if args.duration is not None:
+            waiter = asyncio.create_task(sitl.sleep(args.duration))
+            stopper = asyncio.create_task(stop.wait())
+            await asyncio.wait({waiter, stopper}, return_when=asyncio.FIRST_COMPLETED)
+            waiter.cancel()
+            stopper.cancel()
+        else:
+            await stop.wait()
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return asyncio.run(_run(args))
+    except UavdcError as exc:
+        print(f"uavdc-sitl: {exc}", file=sys.stderr)
+        return exit_code_for(exc)
+    except OSError as exc:
+        print(f"uavdc-sitl: {exc.strerror or exc}", file=sys.stderr)
+        return 1
