@@ -1,0 +1,208 @@
+"""Corridors (Algorithm 1 with the errata): conservative, convex, shrinking, unservable cases."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from companion.mission import Bounds, Mission, load_mission
+from companion.planning.channel import Channel
+from companion.planning.corridor import find_corridor, find_corridors
+from companion.planning.types import Corridor, Unservable
+
+ROOT = Path(__file__).resolve().parents[2]
+MISSIONS = sorted((ROOT / "missions").glob("*.json"))
+
+FloatArray = NDArray[np.float64]
+
+
+def _jammers_xy(m: Mission) -> FloatArray:
+    """Each jammer's prior, or a point beside the mission's path when it has none."""
+    xy = [j.prior if j.prior is not None else (350.0, 150.0) for j in m.jammers]
+    return np.array(xy, dtype=float).reshape(-1, 2)
+
+
+def _area(poly: FloatArray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - y * np.roll(x, -1)))
+
+
+def _points_inside(cor: Corridor, rng: np.random.Generator, n: int = 400) -> FloatArray:
+    """Vertices, edge points and random interior points of the corridor polygon."""
+    poly = cor.polygon
+    nxt = np.roll(poly, -1, axis=0)
+    t = rng.uniform(0.0, 1.0, (poly.shape[0], 5))
+    edges = (poly[:, None, :] + t[..., None] * (nxt - poly)[:, None, :]).reshape(-1, 2)
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    cand = rng.uniform(lo, hi, (n, 2))
+    inner = cand[cor.contains(cand)]
+    return np.vstack([poly, edges, inner])
+
+
+def _worst_jammers_for(points: FloatArray, jam: FloatArray, radius: FloatArray) -> FloatArray:
+    """Independent worst case: each jammer moved up to its radius straight towards each point."""
+    out = np.repeat(jam[None, :, :], points.shape[0], axis=0)
+    for j in range(jam.shape[0]):
+        d = points[:, :2] - jam[j, :2]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        step = np.minimum(dist, radius[j])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            unit = np.where(dist[:, None] > 0, d / dist[:, None], 0.0)
+        out[:, j, :2] = jam[j, :2] + step[:, None] * unit
+    return out
+
+
+@pytest.mark.parametrize("path", MISSIONS, ids=lambda p: p.stem)
+def test_every_corridor_point_meets_rate_with_jammers_moved(path: Path) -> None:
+    m = load_mission(path)
+    ch = Channel.from_mission(m)
+    rng = np.random.default_rng(1234)
+    base = _jammers_xy(m)
+    ids = [s.id for s in m.sensors]
+    checked = 0
+    for h in (15.0, 30.0, 55.0):
+        for _ in range(3):
+            xy = base + rng.uniform(-80.0, 80.0, base.shape)
+            jam = ch.jammer_positions(xy) if xy.size else np.zeros((0, 3))
+            for radius in (None, rng.uniform(0.0, 30.0, jam.shape[0])):
+                cors = find_corridors(ch, jam, h, box=m.box(), sensor_ids=ids, jammer_radius_m=radius)
+                for k, cor in enumerate(cors):
+                    if isinstance(cor, Unservable):
+                        assert cor.reason
+                        continue
+                    pts2 = _points_inside(cor, rng)
+                    pts = np.column_stack([pts2, np.full(pts2.shape[0], h)])
+                    r_vec = np.zeros(jam.shape[0]) if radius is None else np.asarray(radius, dtype=float)
+                    worst = _worst_jammers_for(pts, jam, r_vec)
+                    rate = ch.rate_bps(pts, k, worst)
+                    assert rate.min() >= ch.min_rate_bps, (k, h, float(rate.min()))
+                    if radius is not None and jam.shape[0]:
+                        # Any position within the disc is no worse than the worst case.
+                        ang = rng.uniform(0.0, 2.0 * math.pi, jam.shape[0])
+                        rr = rng.uniform(0.0, 1.0, jam.shape[0]) * r_vec
+                        moved = jam.copy()
+                        moved[:, 0] += rr * np.cos(ang)
+                        moved[:, 1] += rr * np.sin(ang)
+                        assert ch.rate_bps(pts, k, moved).min() >= ch.min_rate_bps
+                    checked += 1
+    assert checked > 0
+
+
+@pytest.mark.parametrize("path", MISSIONS, ids=lambda p: p.stem)
+def test_corridor_is_convex_contains_sensor_and_matches_halfplanes(path: Path) -> None:
+    m = load_mission(path)
+    ch = Channel.from_mission(m)
+    jam = ch.jammer_positions(_jammers_xy(m)) if m.jammers else np.zeros((0, 3))
+    box = m.box()
+    for k, s in enumerate(m.sensors):
+        cor = find_corridor(ch, k, jam, 30.0, box=box, sensor_id=s.id)
+        if isinstance(cor, Unservable):
+            continue
+        poly = cor.polygon
+        assert cor.sensor_index == k and cor.sensor_id == s.id and cor.height_m == 30.0
+        e1 = np.roll(poly, -1, axis=0) - poly
+        e2 = np.roll(e1, -1, axis=0)
+        assert np.all(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0] >= -1e-6), "not convex CCW"
+        assert cor.contains(np.array(s.position[:2]))[0]
+        assert np.all(cor.contains(poly, tol_m=1e-6))
+        assert np.all(poly[:, 0] >= box.x_m[0] - 1e-6) and np.all(poly[:, 0] <= box.x_m[1] + 1e-6)
+        assert np.all(poly[:, 1] >= box.y_m[0] - 1e-6) and np.all(poly[:, 1] <= box.y_m[1] + 1e-6)
+        # Points just outside an edge are outside the half-plane form.
+        mid = 0.5 * (poly + np.roll(poly, -1, axis=0))
+        assert not np.any(cor.contains(mid + _outward(cor, mid)))
+
+
+def _outward(cor: Corridor, mid: FloatArray) -> FloatArray:
+    """A 0.5 m step out of the polygon through each edge midpoint, along that edge's normal."""
+    e = np.roll(cor.polygon, -1, axis=0) - cor.polygon
+    n = np.column_stack([e[:, 1], -e[:, 0]])
+    return 0.5 * n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def _one_jammer_mission() -> tuple[Mission, Channel]:
+    m = load_mission(ROOT / "missions" / "paper-static-jamming.json")
+    ch = Channel.from_mission(m)
+    ch1 = dataclasses.replace(ch, jammer_power_w=ch.jammer_power_w[:1], jammer_height_m=ch.jammer_height_m[:1])
+    return m, ch1
+
+
+def test_jammer_on_top_of_sensor_is_unservable_with_reason() -> None:
+    m, ch = _one_jammer_mission()
+    sn = np.array(m.sensors[0].position)
+    jam = np.array([[sn[0] + 3.0, sn[1], 30.0]])
+    out = find_corridor(ch, 0, jam, 30.0, box=m.box(), sensor_id="sn1", jammer_ids=["j1"])
+    assert isinstance(out, Unservable)
+    assert out.sensor_id == "sn1" and out.sensor_index == 0
+    assert "j1" in out.reason and "SINR" in out.reason and "3 m" in out.reason
+
+
+def test_uncertain_jammer_nearby_is_unservable_but_certain_one_is_not() -> None:
+    m, ch = _one_jammer_mission()
+    sn = np.array(m.sensors[0].position)
+    jam = np.array([[sn[0] + 150.0, sn[1], 30.0]])
+    assert isinstance(find_corridor(ch, 0, jam, 30.0, box=m.box(), sensor_id="sn1"), Corridor)
+    out = find_corridor(ch, 0, jam, 30.0, box=m.box(), sensor_id="sn1", jammer_radius_m=[148.0])
+    assert isinstance(out, Unservable)
+
+
+def test_corridor_shrinks_as_jammer_approaches() -> None:
+    m, ch = _one_jammer_mission()
+    sn = np.array(m.sensors[0].position)
+    areas = []
+    for dist in (400.0, 250.0, 150.0, 100.0, 70.0, 50.0):
+        jam = np.array([[sn[0] + dist * 0.6, sn[1] + dist * 0.8, 30.0]])
+        cor = find_corridor(ch, 0, jam, 30.0, box=m.box(), sensor_id="sn1")
+        assert isinstance(cor, Corridor), dist
+        areas.append(_area(cor.polygon))
+        # The nearest jammer's cut: nothing of the corridor lies beyond its critical point.
+        u = np.array([0.6, 0.8])
+        reach = float(np.max((cor.polygon - sn[:2]) @ u))
+        assert reach < dist
+    assert all(a1 < a0 for a0, a1 in itertools.pairwise(areas)), areas
+
+
+def test_jammer_uncertainty_never_enlarges_the_corridor() -> None:
+    m = load_mission(ROOT / "missions" / "paper-static-jamming.json")
+    ch = Channel.from_mission(m)
+    jam = ch.jammer_positions(_jammers_xy(m))
+    sure = find_corridor(ch, 0, jam, 30.0, box=m.box(), sensor_id="sn1")
+    vague = find_corridor(ch, 0, jam, 30.0, box=m.box(), sensor_id="sn1", jammer_radius_m=[25.0, 25.0])
+    assert isinstance(sure, Corridor) and isinstance(vague, Corridor)
+    assert _area(vague.polygon) < _area(sure.polygon)
+
+
+def test_no_jammers_corridor_is_range_clipped_to_the_box() -> None:
+    m = load_mission(ROOT / "missions" / "paper-no-jamming.json")
+    ch = Channel.from_mission(m)
+    box = m.box()
+    cor = find_corridor(ch, 0, np.zeros((0, 3)), 30.0, box=box, sensor_id="sn1")
+    assert isinstance(cor, Corridor)
+    box_area = (box.x_m[1] - box.x_m[0]) * (box.y_m[1] - box.y_m[0])
+    # d_max is ~1767 km, so the box is the limit; the inscribed polygon covers most of it.
+    assert 0.5 * box_area < _area(cor.polygon) <= box_area + 1e-6
+
+
+def test_out_of_range_height_and_sensor_outside_box_are_unservable() -> None:
+    m, ch = _one_jammer_mission()
+    weak = dataclasses.replace(ch, sensor_power_w=np.array([1e-16]))
+    assert weak.d_max(0) < 30.0
+    out = find_corridor(weak, 0, np.zeros((0, 3)), 30.0, box=m.box(), sensor_id="sn1")
+    assert isinstance(out, Unservable) and "range" in out.reason
+    far_box = Bounds(x_m=(1000.0, 2000.0), y_m=(1000.0, 2000.0))
+    out = find_corridor(ch, 0, np.zeros((0, 3)), 30.0, box=far_box, sensor_id="sn1")
+    assert isinstance(out, Unservable) and "box" in out.reason
+
+
+def test_find_corridors_one_entry_per_sensor_in_order() -> None:
+    m = load_mission(ROOT / "missions" / "multi-sensor.json")
+    ch = Channel.from_mission(m)
+    jam = ch.jammer_positions([(230.0, 190.0), (380.0, -170.0), (340.0, 220.0)])
+    out = find_corridors(ch, jam, 30.0, box=m.box(), sensor_ids=[s.id for s in m.sensors])
+    assert [c.sensor_id for c in out] == [s.id for s in m.sensors]
+    assert all(isinstance(c, Corridor) for c in out)
