@@ -43,7 +43,7 @@ N_DIRECTIONS = 24
 # March steps per ray and refinement rounds (resolution cap / N_MARCH^(N_REFINE+1));
 # bisection rounds of the final shrink.
 N_MARCH = 16
-N_REFINE = 3
+N_REFINE = 2
 N_BISECT = 10
 # Relative SINR margin: the corridor promises a little more than r_th, so round-off never breaks it.
 SINR_MARGIN = 1e-6
@@ -121,15 +121,15 @@ def _clip(poly: FloatArray, normal: FloatArray, offset: float) -> FloatArray:
     if poly.shape[0] == 0:
         return poly
     s = poly @ normal - offset
-    if float(s.max()) <= 0.0:
+    if float(s.max()) <= 1e-9:
         return poly  # the usual case: the convex inscribed polygon already respects the cut
     out: list[FloatArray] = []
     n = poly.shape[0]
     for i in range(n):
         j = (i + 1) % n
-        if s[i] <= 0:
+        if s[i] <= 1e-9:
             out.append(poly[i])
-        if (s[i] <= 0) != (s[j] <= 0):
+        if (s[i] <= 1e-9) != (s[j] <= 1e-9):
             t = s[i] / (s[i] - s[j])
             out.append(poly[i] + t * (poly[j] - poly[i]))
     return np.array(out).reshape(-1, 2)

@@ -233,12 +233,15 @@ def build_initial_path(
         inside = bool(cor.contains(cur[:2], tol_m=-1e-6)[0]) and abs(cur[2] - h) < HEIGHT_TOL_M
         if inside:
             p2 = np.array([cur[0], cur[1], h])
+            if idx == 0 and float(np.dot(state.v[:2], p3[:2] - cur[:2])) < 0.0:
+                # Receding horizon: already past the SN and moving on; don't turn back to p3.
+                p3 = p2.copy()
         else:
             t = _enter_param(cor, cur[:2], p3[:2])
             seg_len = float(np.linalg.norm(p3[:2] - cur[:2]))
             t = min(t + INSIDE_MARGIN_M / seg_len, 1.0) if seg_len > 1e-9 else 1.0
             p2 = np.array([*(cur[:2] + t * (p3[:2] - cur[:2])), h])
-        t4 = _exit_param(cor, p3[:2], nxt[:2])
+        t4 = _exit_param(cor, p3[:2], nxt[:2]) if cor.contains(p3[:2])[0] else 0.0
         out_len = float(np.linalg.norm(nxt[:2] - p3[:2]))
         t4 = max(t4 - INSIDE_MARGIN_M / out_len, 0.0) if out_len > 1e-9 else 0.0
         p4 = np.array([*(p3[:2] + t4 * (nxt[:2] - p3[:2])), h])

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from companion.mission import Mission, load_mission
+from companion.mission import Mission, load_mission, parse_mission
 from companion.planning.channel import Channel
 from companion.planning.initial_path import build_initial_path, leg_positions, min_time_s
 from companion.planning.obstacles import segments_clear
@@ -197,3 +198,31 @@ def test_visit_order_is_nearest_neighbour_improved_by_2opt() -> None:
     # On a line the optimum is obvious; labels are passed through.
     sites = np.array([[300.0, 0.0], [100.0, 0.0], [200.0, 0.0]])
     assert visit_order([0.0, 0.0], [400.0, 0.0], sites, [7, 8, 9]) == (8, 9, 7)
+
+
+def test_past_the_sensor_and_moving_on_does_not_turn_back() -> None:
+    m, ch, jam = _setup("paper-static-jamming")
+    sn = np.array(m.sensors[0].position)
+    p = np.array([sn[0] + 15.0, sn[1] - 10.0, 30.0])
+    v = np.array([3.0, -2.0, 0.0])  # away from the SN, towards the goal side
+    state = VehicleState(t_s=40.0, p=p, v=v, a=np.zeros(3))
+    cor = build_initial_path(m, ch, state, jam, [2e4]).corridors[0]
+    assert isinstance(cor, Corridor) and cor.contains(p[:2])[0]
+    ip = build_initial_path(m, ch, state, jam, [2e4])
+    steps = np.diff(ip.positions[:6, :2], axis=0)
+    assert np.all(steps @ v[:2] >= 0.0)
+    assert ip.dwell[0].sum() >= math.ceil(2e4 / (ch.min_rate_bps * ip.slot_s))
+    _check_common(m, ch, jam, ip, state)
+
+
+def test_obstacle_on_the_sensor_still_gives_enough_safe_dwell() -> None:
+    raw = json.loads((ROOT / "missions" / "paper-static-jamming.json").read_text())
+    raw["obstacles"].append({"id": "mast", "center": [250.0, 62.0], "radius_m": 8.0, "height_m": 60.0})
+    m = parse_mission(raw)
+    ch = Channel.from_mission(m)
+    jam = ch.jammer_positions([j.prior for j in m.jammers if j.prior is not None])
+    state = VehicleState.at_rest(m.start)
+    for q in (2e4, 2e5):
+        ip = build_initial_path(m, ch, state, jam, [q])
+        assert ip.dwell[0].sum() >= math.ceil(q / (ch.min_rate_bps * ip.slot_s))
+        _check_common(m, ch, jam, ip, state)
