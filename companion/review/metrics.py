@@ -1,0 +1,336 @@
+"""Flight metrics computed from a record: energy, clearance, data, timing, jammer errors (spec §5).
+
+The same functions write ``summary.json`` at the end of a flight (:func:`compute_summary`) and fill
+the review's tables, so the numbers of any tlog come out the same way.
+
+Choices, documented here because the spec leaves them open:
+
+* The flight window is take-off to touch-down: EXTENDED_SYS_STATE leaving/returning to
+  ``MAV_LANDED_STATE_ON_GROUND``, or (without it) the height rising 1 m above the lowest sample.
+  ``mission_time_s`` is its length; energy is integrated over it (no hover power on the ground).
+* Acceleration and jerk are differentiated from the vehicle's reported velocity resampled on a
+  uniform grid (``grid_dt_s``, default 0.1 s or the telemetry period if slower): finer grids make
+  jerk mostly telemetry noise.
+* ``min_clearance_m`` is taken over every position sample of the log (conservative: also on the
+  ground), with eq. (44)'s margin; it is ``None`` for a mission without obstacles or without positions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.mission import Mission
+from companion.review.record import MAV_LANDED_STATE_ON_GROUND, FlightRecord, SensorSeries, Track, load_record
+
+__all__ = [
+    "PROPULSION",
+    "EnergySeries",
+    "PropulsionModel",
+    "bits_collected",
+    "clearance_margin_m",
+    "compute_summary",
+    "energy_series",
+    "flight_window",
+    "interval_stats_ms",
+    "jammer_errors_m",
+    "min_clearance_m",
+    "percentile_stats",
+    "propulsion_power_w",
+]
+
+FloatArray = NDArray[np.float64]
+
+G_MPS2 = 9.80665
+DEFAULT_GRID_DT_S = 0.1
+GOAL_TOLERANCE_M = 5.0
+# Height above the lowest sample that counts as airborne when the log has no landed state.
+AIRBORNE_H_M = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class PropulsionModel:
+    """Rotary-wing power model of Zeng, Xu & Zhang (IEEE TWC 2019), constants of spec §5."""
+
+    p0_w: float = 79.86  # blade profile power in hover
+    pi_w: float = 88.63  # induced power in hover
+    u_tip_mps: float = 120.0
+    v0_mps: float = 4.03  # mean rotor induced velocity in hover
+    d0: float = 0.6  # fuselage drag ratio
+    rho_kgpm3: float = 1.225
+    solidity: float = 0.05
+    rotor_area_m2: float = 0.503
+    mass_kg: float = 2.0
+
+
+PROPULSION = PropulsionModel()
+
+
+def propulsion_power_w(speed_h_mps: Any, climb_mps: Any = 0.0, model: PropulsionModel = PROPULSION) -> FloatArray:
+    """P(V) + m·g·max(climb, 0): horizontal-flight power plus the climb term (never negative).
+
+    P(V) = P0(1 + 3V²/U_tip²) + Pi·(√(1 + V⁴/(4v0⁴)) − V²/(2v0²))^½ + ½·d0·ρ·s·A·V³.
+    """
+    v = np.abs(np.asarray(speed_h_mps, dtype=float))
+    v2 = v * v
+    blade = model.p0_w * (1.0 + 3.0 * v2 / model.u_tip_mps**2)
+    inner = np.sqrt(1.0 + v2 * v2 / (4.0 * model.v0_mps**4)) - v2 / (2.0 * model.v0_mps**2)
+    induced = model.pi_w * np.sqrt(np.maximum(inner, 0.0))
+    parasite = 0.5 * model.d0 * model.rho_kgpm3 * model.solidity * model.rotor_area_m2 * v2 * v
+    climb = model.mass_kg * G_MPS2 * np.maximum(np.asarray(climb_mps, dtype=float), 0.0)
+    return np.asarray(blade + induced + parasite + climb, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class EnergySeries:
+    """Cumulative energy measures on a uniform grid over the flight window."""
+
+    t_s: FloatArray
+    speed_mps: FloatArray
+    accel_mps2: FloatArray
+    jerk_mps3: FloatArray
+    paper_effort: FloatArray  # ∫ (w1|v|² + w2|a|² + w3|j|²) dt
+    accel_integral: FloatArray  # ∫ |a| dt  [m/s]
+    propulsion_j: FloatArray  # ∫ P dt  [J]
+
+
+def _cumtrapz(f: FloatArray, dt: float) -> FloatArray:
+    if len(f) < 2:
+        return np.zeros(len(f))
+    return np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * dt)])
+
+
+def energy_series(track: Track, *, weights: Sequence[float] = (1.0, 1.0, 1.0),
+                  window: tuple[float, float] | None = None, grid_dt_s: float | None = None,
+                  model: PropulsionModel = PROPULSION) -> EnergySeries:
+    """The three energy measures of spec §5, cumulative over ``window`` (default: the whole track)."""
+    t0, t1 = window if window is not None else (float(track.t_s[0]), float(track.t_s[-1]))
+    t0, t1 = max(t0, float(track.t_s[0])), min(t1, float(track.t_s[-1]))
+    if grid_dt_s is None:
+        telemetry_dt = float(np.median(np.diff(track.t_s))) if len(track.t_s) > 1 else DEFAULT_GRID_DT_S
+        grid_dt_s = max(DEFAULT_GRID_DT_S, telemetry_dt)
+    n = max(math.floor((t1 - t0) / grid_dt_s + 1e-9) + 1, 1) if t1 > t0 else 1
+    t: FloatArray = t0 + grid_dt_s * np.arange(n, dtype=np.float64)
+    v = np.stack([np.interp(t, track.t_s, track.v[:, k]) for k in range(3)], axis=1)
+    if n >= 2:
+        a = np.gradient(v, grid_dt_s, axis=0)
+        j = np.gradient(a, grid_dt_s, axis=0)
+    else:
+        a = np.zeros_like(v)
+        j = np.zeros_like(v)
+    w1, w2, w3 = (float(x) for x in weights)
+    effort = w1 * np.sum(v * v, axis=1) + w2 * np.sum(a * a, axis=1) + w3 * np.sum(j * j, axis=1)
+    amag = np.linalg.norm(a, axis=1)
+    power = propulsion_power_w(np.hypot(v[:, 0], v[:, 1]), v[:, 2], model)
+    return EnergySeries(t_s=t, speed_mps=np.linalg.norm(v, axis=1), accel_mps2=amag,
+                        jerk_mps3=np.linalg.norm(j, axis=1), paper_effort=_cumtrapz(effort, grid_dt_s),
+                        accel_integral=_cumtrapz(amag, grid_dt_s), propulsion_j=_cumtrapz(power, grid_dt_s))
+
+
+def clearance_margin_m(p: FloatArray, mission: Mission, *, chunk: int = 65536) -> FloatArray:
+    """Per-sample eq. (44) margin: min over obstacles of max(d_xy − (r + safe), h − (height + safe)).
+
+    Negative means the sample violates :meth:`Mission.is_safe` for some obstacle; +inf without obstacles.
+    """
+    p = np.asarray(p, dtype=float).reshape(-1, 3)
+    if not mission.obstacles:
+        return np.full(len(p), np.inf)
+    sd = mission.vehicle.safe_distance_m
+    c = np.array([ob.center for ob in mission.obstacles], dtype=float)
+    r = np.array([ob.radius_m for ob in mission.obstacles]) + sd
+    hh = np.array([ob.height_m for ob in mission.obstacles]) + sd
+    out = np.empty(len(p))
+    for s in range(0, len(p), chunk):
+        q = p[s:s + chunk]
+        d = np.hypot(q[:, 0:1] - c[None, :, 0], q[:, 1:2] - c[None, :, 1]) - r[None, :]
+        up = q[:, 2:3] - hh[None, :]
+        out[s:s + chunk] = np.min(np.maximum(d, up), axis=1)
+    return out
+
+
+def min_clearance_m(track: Track | None, mission: Mission | None) -> float | None:
+    """Smallest eq. (44) margin over the flight; None when it cannot be computed (no positions/obstacles)."""
+    if track is None or mission is None or not mission.obstacles:
+        return None
+    return float(np.min(clearance_margin_m(track.p, mission)))
+
+
+def bits_collected(sensors: Sequence[SensorSeries]) -> dict[int, int]:
+    """Bits received per sensor index: the largest cumulative SENSOR_LINK.bits_received."""
+    return {s.index: int(np.max(s.bits_received)) for s in sensors if len(s.bits_received)}
+
+
+def percentile_stats(values: Any, percentiles: Sequence[int]) -> dict[str, float] | None:
+    """``{"p50": ..., "p99": ..., "max": ...}`` of ``values``; None for no values."""
+    x = np.asarray(values, dtype=float)
+    x = x[np.isfinite(x)]
+    if len(x) == 0:
+        return None
+    out = {f"p{q}": float(np.percentile(x, q)) for q in percentiles}
+    out["max"] = float(np.max(x))
+    return out
+
+
+def interval_stats_ms(times_s: FloatArray) -> dict[str, float] | None:
+    """p50/p99/max of the intervals between consecutive times, in ms."""
+    if len(times_s) < 2:
+        return None
+    return percentile_stats(np.diff(np.sort(times_s)) * 1e3, (50, 99))
+
+
+def jammer_errors_m(planner: Sequence[Mapping[str, Any]], mission: Mission | None) -> dict[str, float] | None:
+    """Horizontal error of each jammer's last estimate in the planner log against the mission's truth."""
+    if mission is None or mission.sim is None or not mission.jammers:
+        return None
+    from companion.motion import jammers_xy
+
+    last: dict[int, tuple[float, list[float]]] = {}
+    ids = [j.id for j in mission.jammers]
+    for rec in planner:
+        for est in rec.get("jammers") or []:
+            idx = _jammer_index(est.get("id"), ids) if isinstance(est, Mapping) else None
+            pos = est.get("position") if isinstance(est, Mapping) else None
+            if idx is not None and isinstance(pos, list | tuple) and len(pos) >= 2:
+                last[idx] = (float(rec["t_s"]), [float(pos[0]), float(pos[1])])
+    if not last:
+        return None
+    out: dict[str, float] = {}
+    for idx, (t_s, pos) in sorted(last.items()):
+        truth = jammers_xy(mission, t_s)[idx]
+        out[ids[idx]] = float(math.hypot(pos[0] - truth[0], pos[1] - truth[1]))
+    return out
+
+
+def _jammer_index(ident: Any, ids: list[str]) -> int | None:
+    if isinstance(ident, bool):
+        return None
+    if isinstance(ident, int):
+        return ident if 0 <= ident < len(ids) else None
+    if isinstance(ident, str):
+        if ident in ids:
+            return ids.index(ident)
+        if ident.isdigit() and int(ident) < len(ids):
+            return int(ident)
+    return None
+
+
+def flight_window(record: FlightRecord) -> tuple[float, float] | None:
+    """(take-off, touch-down) on vehicle time; touch-down is the end of the log if it never landed."""
+    tr = record.track
+    if len(record.landed_state):
+        air = record.landed_state != MAV_LANDED_STATE_ON_GROUND
+        air &= record.landed_state != 0  # MAV_LANDED_STATE_UNDEFINED says nothing
+        if np.any(air):
+            first = int(np.argmax(air))
+            last = len(air) - 1 - int(np.argmax(air[::-1]))
+            if last + 1 < len(air):
+                t_end = float(record.landed_t_s[last + 1])
+            else:  # still airborne when the log ends
+                t_end = float(tr.t_s[-1]) if tr is not None else float(record.landed_t_s[last])
+            return float(record.landed_t_s[first]), t_end
+    if tr is None:
+        return None
+    h = tr.p[:, 2]
+    air = h > float(np.min(h)) + AIRBORNE_H_M
+    if not np.any(air):
+        return None
+    first = int(np.argmax(air))
+    last = len(air) - 1 - int(np.argmax(air[::-1]))
+    return float(tr.t_s[max(first - 1, 0)]), float(tr.t_s[min(last + 1, len(air) - 1)])
+
+
+def _landed_at_end(record: FlightRecord) -> bool:
+    if len(record.landed_state):
+        return bool(record.landed_state[-1] == MAV_LANDED_STATE_ON_GROUND) and bool(
+            np.any(record.landed_state != MAV_LANDED_STATE_ON_GROUND))
+    tr = record.track
+    if tr is None:
+        return False
+    return bool(tr.p[-1, 2] <= float(np.min(tr.p[:, 2])) + AIRBORNE_H_M and np.max(tr.p[:, 2]) > AIRBORNE_H_M)
+
+
+def compute_summary(source: str | Path | FlightRecord, mission: Mission | None = None,
+                    planner_log: str | Path | None = None, *, extra: Mapping[str, Any] | None = None,
+                    grid_dt_s: float | None = None) -> dict[str, Any]:
+    """``summary.json`` (spec §5) of a record directory, a tlog, or a loaded record.
+
+    ``extra`` holds what the companion knows but the log cannot show: ``completed`` and the
+    sensors' ``servable``/``reason`` (by sensor id) override; any other key fills a gap only.
+    """
+    record = source if isinstance(source, FlightRecord) else load_record(source, mission=mission,
+                                                                         planner_log=planner_log)
+    m = record.mission
+    tr = record.track
+    window = flight_window(record)
+    summary: dict[str, Any] = {}
+    notes = list(record.notes)
+
+    at_goal = False
+    if m is not None and tr is not None:
+        at_goal = math.hypot(tr.p[-1, 0] - m.goal[0], tr.p[-1, 1] - m.goal[1]) <= GOAL_TOLERANCE_M
+    summary["completed"] = bool(_landed_at_end(record) and at_goal)
+    summary["mission_time_s"] = None if window is None else float(window[1] - window[0])
+
+    got = bits_collected(record.sensors)
+    by_index = {s.index: s for s in record.sensors}
+    sensors: list[dict[str, Any]] = []
+    if m is not None:
+        for i, s in enumerate(m.sensors):
+            sensors.append({"id": s.id, "servable": None, "reason": None, "bits_required": int(s.data_bits),
+                            "bits_collected": got.get(i)})
+    else:
+        for idx, series in sorted(by_index.items()):
+            sensors.append({"id": series.sensor_id, "servable": None, "reason": None,
+                            "bits_required": int(series.bits_required), "bits_collected": got.get(idx)})
+    summary["sensors"] = sensors
+    summary["min_clearance_m"] = min_clearance_m(tr, m)
+    if tr is not None:
+        weights = m.planner.weights if m is not None else (1.0, 1.0, 1.0)
+        e = energy_series(tr, weights=weights, window=window, grid_dt_s=grid_dt_s)
+        summary["energy"] = {"paper_effort": float(e.paper_effort[-1]), "accel_integral": float(e.accel_integral[-1]),
+                             "propulsion_j": float(e.propulsion_j[-1])}
+        summary["distance_m"] = float(np.sum(np.linalg.norm(np.diff(tr.p, axis=0), axis=1)))
+    else:
+        summary["energy"] = None
+    summary["replans"] = len(record.planner)
+    solve = [r.get("solve_ms") for r in record.planner if isinstance(r.get("solve_ms"), int | float)]
+    summary["solve_ms"] = percentile_stats(solve, (50, 95))
+    summary["setpoint_interval_ms"] = interval_stats_ms(record.setpoint_tlog_s)
+    summary["jammer_error_m"] = jammer_errors_m(record.planner, m)
+    summary["flight_window_s"] = None if window is None else [float(window[0]), float(window[1])]
+
+    merged = _merge_extra(summary, {**record.extra, **(extra or {})})
+    merged["notes"] = notes
+    merged["warnings"] = list(record.warnings)
+    return merged
+
+
+_COMPANION_FIELDS = ("completed",)
+
+
+def _merge_extra(summary: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(summary)
+    for key, value in extra.items():
+        if key in ("notes", "warnings"):
+            continue
+        if key == "sensors" and isinstance(value, list):
+            known = {str(s.get("id")): s for s in value if isinstance(s, Mapping)}
+            for s in out["sensors"]:
+                src = known.get(str(s["id"]))
+                if src is None:
+                    continue
+                for k in ("servable", "reason"):
+                    if k in src:
+                        s[k] = src[k]
+                for k, v in src.items():
+                    if s.get(k) is None:
+                        s[k] = v
+        elif key in _COMPANION_FIELDS or out.get(key) is None:
+            out[key] = value
+    return out
