@@ -587,7 +587,8 @@ class SimCore:
     def _on_timesync(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
         if msg.tc1 != 0:
             return []
-        reply = mavlink.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1)
+        # tc1 = 0 would read as a request: never answer with 0, even at boot.
+        reply = mavlink.MAVLink_timesync_message(max(1, int(self.t_s * 1e9)), msg.ts1)
         return [Outgoing(AUTOPILOT_COMPONENT, reply)]
 
     def _on_param_request_list(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:

@@ -1,0 +1,42 @@
+"""The bearing sensor: convention (north 0°, clockwise) and noise statistics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.mission import load_mission
+from companion.planning.channel import Channel
+from sitl.bearing import BearingSensor, true_bearing_deg
+
+MISSION = Path(__file__).resolve().parents[2] / "missions" / "paper-dynamic-jamming.json"
+
+
+@pytest.mark.parametrize(
+    ("target", "expected"),
+    [((10, 0, 0), 0.0), ((0, 10, 0), 90.0), ((-10, 0, 0), 180.0), ((0, -10, 0), 270.0), ((10, 10, 5), 45.0)],
+)
+def test_bearing_convention(target: tuple[float, float, float], expected: float) -> None:
+    assert true_bearing_deg((0, 0, 0), target) == pytest.approx(expected)
+
+
+def test_noise_mean_zero_and_std_as_configured() -> None:
+    channel = Channel.from_mission(load_mission(MISSION))
+    sensor = BearingSensor(channel, 2.0, np.random.default_rng(5))
+    p = np.array([100.0, 0.0, 30.0])
+    jam = np.array([[300.0, 160.0, 30.0], [100.0, -1.0, 20.0]])  # the second sits near 270°/360° wrap
+    errs: list[list[float]] = [[], []]
+    for _ in range(1500):
+        for s in sensor.measure(p, jam):
+            assert 0.0 <= s.bearing_deg < 360.0
+            assert s.stddev_deg == 2.0
+            e = (s.bearing_deg - true_bearing_deg(p, jam[s.jammer_id]) + 180.0) % 360.0 - 180.0
+            errs[s.jammer_id].append(e)
+    for e in errs:
+        assert abs(np.mean(e)) < 0.2
+        assert np.std(e) == pytest.approx(2.0, rel=0.2)
+    s = sensor.measure(p, jam)[1]
+    assert s.elevation_deg == pytest.approx(np.degrees(np.arctan2(-10.0, 1.0)))
+    assert np.isfinite(s.power_dbm)
