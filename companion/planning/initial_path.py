@@ -154,18 +154,20 @@ def _dwell_positions(p2: FloatArray, p3: FloatArray, p4: FloatArray, n_slots: in
 
 def _subdivide(pts: FloatArray, dwell: NDArray[np.bool_], max_step_m: float) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Insert points on segments longer than max_step_m; inserted points are dwell if both ends are."""
-    out_p = [pts[:1]]
-    out_d = [dwell[:, :1]]
-    for i in range(pts.shape[0] - 1):
-        seg = pts[i + 1] - pts[i]
-        n = max(math.ceil(float(np.linalg.norm(seg)) / max_step_m - 1e-9), 1)
-        f = np.arange(1, n + 1, dtype=float)[:, None] / n
-        out_p.append(pts[i] + f * seg)
-        both = dwell[:, i] & dwell[:, i + 1]
-        flags = np.repeat(both[:, None], n, axis=1)
-        flags[:, -1] = dwell[:, i + 1]
-        out_d.append(flags)
-    return np.vstack(out_p), np.concatenate(out_d, axis=1)
+    seg = np.diff(pts, axis=0)
+    n = np.maximum(np.ceil(np.linalg.norm(seg, axis=1) / max_step_m - 1e-9).astype(int), 1)
+    if np.all(n == 1):
+        return pts, dwell
+    owner = np.repeat(np.arange(seg.shape[0]), n)  # segment of every new point
+    first = np.concatenate([[0], np.cumsum(n)[:-1]])
+    step = np.arange(owner.shape[0]) - first[owner] + 1  # 1..n within its segment
+    frac = (step / n[owner])[:, None]
+    new_pts = np.vstack([pts[:1], pts[owner] + frac * seg[owner]])
+    both = dwell[:, :-1] & dwell[:, 1:]
+    flags = both[:, owner]
+    is_end = step == n[owner]
+    flags[:, is_end] = dwell[:, 1:]
+    return new_pts, np.concatenate([dwell[:, :1], flags], axis=1)
 
 
 def build_initial_path(

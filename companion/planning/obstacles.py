@@ -196,27 +196,46 @@ def _push(
         sides = [first, -first]
     n_steps = max(math.ceil(max_shift_m / step_m), 1)
     shifts = step_m * np.arange(1, n_steps + 1, dtype=float) + PUSH_MARGIN_M
-    cands = []
-    for direction in sides:
-        q = np.repeat(p[None, :], n_steps, axis=0)
-        q[:, :2] += shifts[:, None] * direction[None, :]
-        cands.append(q)
-    q_all = np.concatenate(cands)
-    shift_all = np.concatenate([shifts] * len(sides))
-    ok_anchor = ~_blocked(anchor, q_all, obs).any(axis=1)
-    if not ok_anchor.any():
+    best = _first_clear(anchor, p, None, sides, shifts, obs)
+    if best is None:
         return p
-    idx = np.flatnonzero(ok_anchor)
-    best = int(idx[np.argmin(shift_all[idx])])
+    q_a, s_a = best
     # Prefer a shift that also clears the segment to the other neighbour, unless that
     # costs much more (the neighbour may itself be inside an obstacle, about to move).
-    ok_both = ok_anchor & ~_blocked(q_all, other, obs).any(axis=1)
-    if ok_both.any():
-        idx2 = np.flatnonzero(ok_both)
-        both = int(idx2[np.argmin(shift_all[idx2])])
-        if shift_all[both] <= 2.0 * shift_all[best] + 5.0:
-            best = both
-    return np.asarray(q_all[best], dtype=float)
+    both = _first_clear(anchor, p, other, sides, shifts[shifts <= 2.0 * s_a + 5.0], obs)
+    return both[0] if both is not None else q_a
+
+
+# Candidate shifts tested per vectorised batch in _first_clear.
+_BATCH = 32
+
+
+def _first_clear(
+    anchor: FloatArray,
+    p: FloatArray,
+    other: FloatArray | None,
+    sides: list[FloatArray],
+    shifts: FloatArray,
+    obs: tuple[FloatArray, FloatArray, FloatArray],
+) -> tuple[FloatArray, float] | None:
+    """Smallest shift (over both sides) of p that clears anchor -> p (and p -> other); batched."""
+    for lo in range(0, shifts.shape[0], _BATCH):
+        chunk = shifts[lo : lo + _BATCH]
+        cands = []
+        for direction in sides:
+            q = np.repeat(p[None, :], chunk.shape[0], axis=0)
+            q[:, :2] += chunk[:, None] * direction[None, :]
+            cands.append(q)
+        q_all = np.concatenate(cands)
+        ok = ~_blocked(anchor, q_all, obs).any(axis=1)
+        if other is not None and ok.any():
+            ok &= ~_blocked(q_all, other, obs).any(axis=1)
+        if ok.any():
+            shift_all = np.concatenate([chunk] * len(sides))
+            idx = np.flatnonzero(ok)
+            i = int(idx[np.argmin(shift_all[idx])])
+            return np.asarray(q_all[i], dtype=float), float(shift_all[i])
+    return None
 
 
 def correct_path(points: ArrayLike, mission: Mission, step_m: float = 1.0) -> FloatArray:
@@ -239,19 +258,26 @@ def correct_path(points: ArrayLike, mission: Mission, step_m: float = 1.0) -> Fl
     tangent = np.zeros_like(pts)
     tangent[1:-1] = pts[2:] - pts[:-2]
     for _ in range(MAX_ROUNDS):
-        if not _blocked(pts[:-1], pts[1:], obs).any():
+        blocked = _blocked(pts[:-1], pts[1:], obs).any(axis=1)  # per segment (i, i+1)
+        if not blocked.any():
             break
-        moved = False
+        # Forward: segment (i-1, i) moves point i. Only segments flagged now or touching a moved point.
+        touched = np.zeros(pts.shape[0], dtype=bool)
         for i in range(1, last):
+            if not (blocked[i - 1] or touched[i - 1]):
+                continue
             m = _blocking(pts[i - 1], pts[i], obs)
             if m >= 0:
                 pts[i] = _push(pts[i - 1], pts[i], pts[i + 1], tangent[i], m, obs, step_m, max_shift)
-                moved = True
+                touched[i] = True
+        blocked = _blocked(pts[:-1], pts[1:], obs).any(axis=1)
+        # Backward: segment (i, i+1) moves point i, so the segment into the fixed goal is handled.
+        touched[:] = False
         for i in range(last - 1, 0, -1):
+            if not (blocked[i] or touched[i + 1]):
+                continue
             m = _blocking(pts[i + 1], pts[i], obs)
             if m >= 0:
                 pts[i] = _push(pts[i + 1], pts[i], pts[i - 1], tangent[i], m, obs, step_m, max_shift)
-                moved = True
-        if not moved:
-            break
+                touched[i] = True
     return pts

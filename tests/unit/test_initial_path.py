@@ -226,3 +226,30 @@ def test_obstacle_on_the_sensor_still_gives_enough_safe_dwell() -> None:
         ip = build_initial_path(m, ch, state, jam, [q])
         assert ip.dwell[0].sum() >= math.ceil(q / (ch.min_rate_bps * ip.slot_s))
         _check_common(m, ch, jam, ip, state)
+
+
+@pytest.mark.parametrize("name", ["multi-sensor", "paper-dynamic-jamming"])
+def test_random_states_and_jammers_never_crash_and_keep_invariants(name: str) -> None:
+    m, ch, jam0 = _setup(name)
+    rng = np.random.default_rng(99)
+    box = m.box()
+    done = 0
+    while done < 15:
+        p = np.array([rng.uniform(*box.x_m), rng.uniform(*box.y_m), rng.uniform(20.0, 40.0)])
+        if not all(m.is_safe(p, ob) for ob in m.obstacles):
+            continue
+        v = rng.normal(0.0, 6.0, 3)
+        v[2] = 0.0
+        state = VehicleState(t_s=float(done), p=p, v=v, a=np.zeros(3))
+        jam = jam0.copy()
+        jam[:, :2] += rng.uniform(-100.0, 100.0, (jam.shape[0], 2))
+        radius = rng.uniform(0.0, 20.0, jam.shape[0])
+        bits = rng.uniform(-1e4, 2e5, len(m.sensors))
+        ip = build_initial_path(m, ch, state, jam, bits, jammer_radius_m=radius)
+        _check_common(m, ch, jam, ip, state)
+        for k in range(len(m.sensors)):
+            served = k in ip.order
+            assert served == (bits[k] > 0 and isinstance(ip.corridors[k], Corridor))
+            if served:
+                assert ip.dwell[k].sum() >= math.ceil(bits[k] / (ch.min_rate_bps * ip.slot_s))
+        done += 1
