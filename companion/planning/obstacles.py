@@ -258,7 +258,7 @@ def correct_path(points: ArrayLike, mission: Mission, step_m: float = 1.0) -> Fl
     tangent = np.zeros_like(pts)
     tangent[1:-1] = pts[2:] - pts[:-2]
     for _ in range(MAX_ROUNDS):
-        blocked = _blocked(pts[:-1], pts[1:], obs).any(axis=1)  # per segment (i, i+1)
+        blocked: NDArray[np.bool_] = np.asarray(_blocked(pts[:-1], pts[1:], obs).any(axis=1))  # per segment
         if not blocked.any():
             break
         # Forward: segment (i-1, i) moves point i. Only segments flagged now or touching a moved point.
@@ -270,7 +270,7 @@ def correct_path(points: ArrayLike, mission: Mission, step_m: float = 1.0) -> Fl
             if m >= 0:
                 pts[i] = _push(pts[i - 1], pts[i], pts[i + 1], tangent[i], m, obs, step_m, max_shift)
                 touched[i] = True
-        blocked = _blocked(pts[:-1], pts[1:], obs).any(axis=1)
+        blocked = np.asarray(_blocked(pts[:-1], pts[1:], obs).any(axis=1))
         # Backward: segment (i, i+1) moves point i, so the segment into the fixed goal is handled.
         touched[:] = False
         for i in range(last - 1, 0, -1):
