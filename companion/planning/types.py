@@ -167,3 +167,4 @@ class PlanResult:
     corridors: tuple[Corridor | Unservable, ...]
     min_clearance_m: float
     stats: SolveStats
+    notes: tuple[str, ...] = ()  # informational (e.g. active slacks, jammers treated as absent)

@@ -1,0 +1,154 @@
+"""The exact check of a planned trajectory: a plan is feasible only if this passes.
+
+It uses the true, nonlinear models — never the convex ones of the SCA:
+
+- |v| <= v_max and |a| <= a_max (Euclidean norms, 1 % tolerance) at every slot;
+- h_min <= h <= h_max at every slot and along the flown B-spline;
+- the obstacle test (44) at every slot *and* along the uniform cubic B-spline
+  of the slot positions (eqs. 64-67) sampled at ``bspline_hz``;
+- bits per SN by the exact rate (11), counted only in slots where the rate
+  reaches r_th (26i)-(26j) (``Channel.effective_rate_bps``), for slots 1..N;
+- start state (when given) and end state: p[N] within 1 m of the goal and
+  |v[N]| <= 0.5 m/s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.mission import Mission
+from companion.planning.channel import Channel
+from companion.planning.types import SensorOutcome, Trajectory, VehicleState
+
+__all__ = ["END_POSITION_TOL_M", "END_SPEED_TOL_MPS", "LIMIT_TOL", "check_trajectory", "clearance_m", "spline_samples"]
+
+FloatArray = NDArray[np.float64]
+
+LIMIT_TOL = 0.01  # relative tolerance on v_max, a_max
+END_POSITION_TOL_M = 1.0
+END_SPEED_TOL_MPS = 0.5
+START_POSITION_TOL_M = 1.0
+HEIGHT_TOL_M = 0.05
+
+# Uniform cubic B-spline basis (eq. 67 with the standard first row [1, 4, 1, 0]).
+_M4 = np.array([[1.0, 4.0, 1.0, 0.0], [-3.0, 0.0, 3.0, 0.0], [3.0, -6.0, 3.0, 0.0], [-1.0, 3.0, -3.0, 1.0]]) / 6.0
+
+
+def spline_samples(points: FloatArray, slot_s: float, hz: float) -> FloatArray:
+    """Uniform cubic B-spline (64)-(67) of the slot positions, sampled at ``hz``.
+
+    The control points are the slot positions with each end repeated twice, so
+    the curve starts at p[0] and ends at p[N]; one knot interval per slot.
+    """
+    pts = np.asarray(points, dtype=float)
+    if pts.shape[0] < 2:
+        return pts.copy()
+    ctrl = np.vstack([pts[:1], pts[:1], pts, pts[-1:], pts[-1:]])
+    per = max(1, int(np.ceil(slot_s * hz)))
+    s = np.arange(per) / per
+    basis = np.column_stack([np.ones_like(s), s, s * s, s**3]) @ _M4  # (per, 4)
+    n_seg = ctrl.shape[0] - 3
+    windows = np.stack([ctrl[i : i + n_seg] for i in range(4)], axis=1)  # (n_seg, 4, 3)
+    out = np.einsum("sk,mkd->msd", basis, windows).reshape(-1, pts.shape[1])
+    return np.vstack([out, pts[-1:]])
+
+
+def clearance_m(points: FloatArray, mission: Mission) -> FloatArray:
+    """Per point, the margin of eq. (44) over all obstacles (>= 0 safe; inf without obstacles).
+
+    The margin to one obstacle is the larger of the horizontal gap beyond
+    radius + safe distance and the height above height + safe distance.
+    """
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    if not mission.obstacles:
+        return np.full(pts.shape[0], np.inf)
+    sd = mission.vehicle.safe_distance_m
+    centers = np.array([o.center for o in mission.obstacles], dtype=float)
+    radius = np.array([o.radius_m + sd for o in mission.obstacles])
+    top = np.array([o.height_m + sd for o in mission.obstacles])
+    horiz = np.linalg.norm(pts[:, None, :2] - centers[None], axis=2) - radius[None]
+    vert = pts[:, 2:3] - top[None]
+    return np.asarray(np.min(np.maximum(horiz, vert), axis=1), dtype=float)
+
+
+def _jammers_for(jammers: FloatArray, n_points: int) -> FloatArray:
+    jam = np.asarray(jammers, dtype=float)
+    if jam.ndim == 2:
+        return jam
+    if jam.shape[0] != n_points:
+        raise ValueError(f"per-slot jammers have {jam.shape[0]} rows for {n_points} slots")
+    return jam
+
+
+def check_trajectory(
+    mission: Mission,
+    channel: Channel,
+    traj: Trajectory,
+    jammers: FloatArray,
+    bits_required: FloatArray | list[float],
+    *,
+    bspline_hz: float = 10.0,
+    start: VehicleState | None = None,
+    unservable: Mapping[int, str] | None = None,
+) -> tuple[bool, tuple[str, ...], tuple[SensorOutcome, ...], float]:
+    """Exact check of ``traj``: (feasible, reasons, per-SN outcomes, min clearance in m).
+
+    ``jammers`` is (J, 3) fixed or (N+1, J, 3) per slot; ``bits_required`` (K,)
+    is what must still be collected along this trajectory. ``unservable`` maps
+    SN indices to the reason Algorithm 1 gave.
+    """
+    reasons: list[str] = []
+    veh = mission.vehicle
+    p, v, a = traj.p, traj.v, traj.a
+    speed = np.linalg.norm(v, axis=1)
+    accel = np.linalg.norm(a, axis=1)
+    if np.max(speed) > veh.v_max_mps * (1 + LIMIT_TOL):
+        n = int(np.argmax(speed))
+        reasons.append(f"speed {speed[n]:.2f} m/s > v_max {veh.v_max_mps:g} at slot {n}")
+    if np.max(accel) > veh.a_max_mps2 * (1 + LIMIT_TOL):
+        n = int(np.argmax(accel))
+        reasons.append(f"acceleration {accel[n]:.2f} m/s² > a_max {veh.a_max_mps2:g} at slot {n}")
+    curve = spline_samples(p, traj.slot_s, bspline_hz)
+    heights = np.concatenate([p[:, 2], curve[:, 2]])
+    if np.min(heights) < veh.h_min_m - HEIGHT_TOL_M or np.max(heights) > veh.h_max_m + HEIGHT_TOL_M:
+        reasons.append(
+            f"height {np.min(heights):.1f}..{np.max(heights):.1f} m outside [{veh.h_min_m:g}, {veh.h_max_m:g}]"
+        )
+    clear = np.concatenate([clearance_m(p, mission), clearance_m(curve, mission)])
+    min_clear = float(np.min(clear)) if clear.size else float("inf")
+    if min_clear < 0.0:
+        reasons.append(f"obstacle violated by {-min_clear:.2f} m (eq. 44, slots and B-spline)")
+    goal = np.asarray(mission.goal, dtype=float)
+    end_err = float(np.linalg.norm(p[-1] - goal))
+    if end_err > END_POSITION_TOL_M:
+        reasons.append(f"ends {end_err:.2f} m from the goal")
+    if speed[-1] > END_SPEED_TOL_MPS:
+        reasons.append(f"ends at {speed[-1]:.2f} m/s, not at rest")
+    if start is not None and np.linalg.norm(p[0] - start.p) > START_POSITION_TOL_M:
+        reasons.append(f"starts {np.linalg.norm(p[0] - start.p):.2f} m from the vehicle")
+
+    jam = _jammers_for(jammers, p.shape[0])
+    need = np.asarray(bits_required, dtype=float).reshape(-1)
+    unserv = dict(unservable or {})
+    outcomes: list[SensorOutcome] = []
+    for k, sensor in enumerate(mission.sensors):
+        jk = jam[1:] if jam.ndim == 3 else jam
+        bits = float(np.sum(channel.effective_rate_bps(p[1:], k, jk)) * traj.slot_s) if p.shape[0] > 1 else 0.0
+        req = float(need[k]) if k < need.size else float(sensor.data_bits)
+        reason = unserv.get(k)
+        if bits + 1e-6 < req:
+            reasons.append(f"sensor {sensor.id}: {bits:.0f} of {req:.0f} bits" + (f" ({reason})" if reason else ""))
+        outcomes.append(
+            SensorOutcome(
+                sensor_index=k,
+                sensor_id=sensor.id,
+                servable=reason is None,
+                reason=reason,
+                bits_required=round(req),
+                bits_collected=bits,
+            )
+        )
+    return (not reasons, tuple(reasons), tuple(outcomes), min_clear)

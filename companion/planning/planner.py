@@ -1,0 +1,531 @@
+"""One plan from a vehicle state: initial path -> SCA (Algorithm 4) -> exact check.
+
+:func:`plan_mission` is the offline global plan of ``companion plan`` (jammers
+at t = 0: the truth from ``mission.sim`` when present, else ``prior``; a jammer
+with neither is treated as absent, with a note). :func:`plan_to_json` writes
+the plan file of spec §5a. :func:`plan_from_state` is the step both share with
+the receding-horizon :class:`~companion.planning.replanner.Replanner`.
+
+The horizon N comes from the initial path (Algorithms 2-3, minimum time at
+v_max): the SCA's polytope of |v| <= v_max is inscribed (slightly slower), so
+the transit part of the initial path is stretched by a few percent; when the
+subproblem cannot reach the goal in N slots, N grows and the plan is retried.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.errors import PlanningError, SolverFailed
+from companion.mission import Mission
+from companion.planning.channel import Channel
+from companion.planning.check import check_trajectory
+from companion.planning.sca import ScaConfig, ScaOutcome, ScaProblem, SubproblemSolver, run_sca
+from companion.planning.sca_fast import Backend, FastSubproblemSolver
+from companion.planning.sca_reference import ReferenceSolver
+from companion.planning.types import (
+    Corridor,
+    InitialPath,
+    JammerEstimate,
+    PlanResult,
+    SolveStats,
+    Trajectory,
+    Unservable,
+    VehicleState,
+)
+
+__all__ = [
+    "InitialPathBuilder",
+    "PlanContext",
+    "SolverCache",
+    "jammers_at_start",
+    "plan_from_state",
+    "plan_mission",
+    "plan_to_json",
+]
+
+FloatArray = NDArray[np.float64]
+InitialPathBuilder = Callable[..., InitialPath]
+StatusName = Literal["converged", "max_iters", "infeasible", "failed", "trivial"]
+
+# Stretch of the transit slots of the initial path (the inscribed polytope is ~4 % slower).
+TRANSIT_STRETCH = 1.08
+EXTRA_SLOTS = 2
+# Growth of N when the subproblem cannot reach the goal in time.
+RETRY_GROWTH = 1.15
+# Fewest slots of a plan: enough to stop from v with a_max, plus margin.
+MIN_SLOTS = 3
+
+
+def _default_builder() -> InitialPathBuilder:
+    from companion.planning.initial_path import build_initial_path
+
+    return build_initial_path
+
+
+class SolverCache:
+    """Fast-path solver structures kept across plans, keyed by the problem's structure.
+
+    A structure built for horizon N also serves shorter horizons (the extra slots
+    are pinned at the goal), so a receding horizon reuses it as N shrinks.
+    """
+
+    def __init__(self, backend: Backend = "piqp") -> None:
+        self.backend: Backend = backend
+        self._solvers: dict[tuple[int, int, int, float], FastSubproblemSolver] = {}
+        self.builds = 0
+
+    def get(self, problem: ScaProblem) -> FastSubproblemSolver:
+        key = (problem.n_sensors, problem.n_obstacles, problem.facet_normals.shape[0], problem.slot_s)
+        solver = self._solvers.get(key)
+        if solver is None or solver.layout.n_slots < problem.n_slots:
+            # Round the horizon up so that a few more slots later do not force a rebuild.
+            solver = FastSubproblemSolver(problem, backend=self.backend, n_struct=_bucket(problem.n_slots))
+            self._solvers[key] = solver
+            self.builds += 1
+        return solver
+
+
+def _bucket(n: int) -> int:
+    return int(math.ceil(n * 1.1 / 10.0) * 10)
+
+
+@dataclass(frozen=True, slots=True)
+class PlanContext:
+    """What one plan needs besides the state: mission, channel (with the jammers in use)."""
+
+    mission: Mission
+    channel: Channel
+    jammers_xyh: FloatArray  # (J, 3) present jammers
+    jammer_radius_m: FloatArray  # (J,) uncertainty radius per jammer (0 = exact)
+    jammer_ids: tuple[str, ...]
+    initializer: str = "cfc"
+    notes: tuple[str, ...] = ()
+
+
+def jammers_at_start(
+    mission: Mission, t0_s: float = 0.0
+) -> tuple[FloatArray, tuple[str, ...], tuple[str, ...], list[int]]:
+    """Jammer (x, y, h) at t0 (truth from ``sim``, else ``prior``), ids, notes, kept indices."""
+    from companion.motion import mission_jammers_at
+
+    xy = mission_jammers_at(mission, t0_s)
+    rows: list[list[float]] = []
+    ids: list[str] = []
+    keep: list[int] = []
+    notes: list[str] = []
+    for i, (jam, pos) in enumerate(zip(mission.jammers, xy, strict=True)):
+        if pos is None:
+            notes.append(f"jammer {jam.id}: position unknown (no sim motion, no prior); treated as absent")
+            continue
+        rows.append([float(pos[0]), float(pos[1]), jam.height_m])
+        ids.append(jam.id)
+        keep.append(i)
+    return np.array(rows, dtype=float).reshape(-1, 3), tuple(ids), tuple(notes), keep
+
+
+def channel_with_jammers(channel: Channel, keep: Sequence[int]) -> Channel:
+    """The channel restricted to the jammers ``keep`` (their powers and heights)."""
+    idx = np.asarray(list(keep), dtype=int)
+    return replace(channel, jammer_power_w=channel.jammer_power_w[idx], jammer_height_m=channel.jammer_height_m[idx])
+
+
+def _stretch(init: InitialPath, n_slots: int) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Resample the initial path to n_slots, stretching the transit (non-dwell) slots only."""
+    n0 = init.n_slots
+    pos = init.positions
+    dwell_any = np.any(init.dwell, axis=0) if init.dwell.size else np.zeros(n0 + 1, dtype=bool)
+    # Time of each original slot boundary: dwell slots keep 1, transit slots get the stretch.
+    n_transit = max(int(np.sum(~dwell_any[1:])), 1)
+    extra = n_slots - n0
+    step = np.where(dwell_any[1:], 1.0, 1.0 + extra / n_transit)
+    tau = np.concatenate([[0.0], np.cumsum(step)])
+    tau *= n_slots / tau[-1]
+    grid = np.arange(n_slots + 1, dtype=float)
+    out = np.column_stack([np.interp(grid, tau, pos[:, i]) for i in range(3)])
+    # A new slot is a dwell slot of SN k if the nearest original slot is.
+    nearest = np.clip(np.searchsorted(tau, grid), 0, n0)
+    left = np.clip(nearest - 1, 0, n0)
+    pick = np.where(np.abs(tau[left] - grid) <= np.abs(tau[nearest] - grid), left, nearest)
+    dwell = init.dwell[:, pick] if init.dwell.size else np.zeros((0, n_slots + 1), dtype=bool)
+    return out, dwell
+
+
+def _initial_horizon(init: InitialPath, state: VehicleState, mission: Mission) -> int:
+    dwell_any = np.any(init.dwell, axis=0) if init.dwell.size else np.zeros(init.n_slots + 1, dtype=bool)
+    n_transit = int(np.sum(~dwell_any[1:]))
+    stop = float(np.linalg.norm(state.v)) / mission.vehicle.a_max_mps2 / mission.planner.slot_s
+    n = init.n_slots + math.ceil((TRANSIT_STRETCH - 1.0) * n_transit) + EXTRA_SLOTS
+    return max(n, MIN_SLOTS + math.ceil(stop))
+
+
+def _trajectory(
+    t0_s: float, slot_s: float, sol_p: FloatArray, sol_v: FloatArray, sol_a: FloatArray, sol_j: FloatArray
+) -> Trajectory:
+    t = t0_s + slot_s * np.arange(sol_p.shape[0], dtype=float)
+    return Trajectory(t_s=t, p=sol_p, v=sol_v, a=sol_a, j=sol_j)
+
+
+def _per_slot_jammers(ctx: PlanContext, ref: FloatArray) -> FloatArray:
+    """(N+1, J, 3): each jammer moved by its uncertainty radius towards the reference path (worst case)."""
+    jam = ctx.jammers_xyh
+    n1 = ref.shape[0]
+    out = np.broadcast_to(jam[None], (n1, jam.shape[0], 3)).copy()
+    if jam.shape[0] == 0 or not np.any(ctx.jammer_radius_m > 0):
+        return out
+    gap = ref[:, None, :2] - jam[None, :, :2]
+    dist = np.linalg.norm(gap, axis=2, keepdims=True)
+    step = np.minimum(ctx.jammer_radius_m[None, :, None], np.maximum(dist - 1.0, 0.0))
+    out[:, :, :2] += np.where(dist > 1e-9, gap / np.maximum(dist, 1e-9), 0.0) * step
+    return out
+
+
+def _unservable(corridors: Sequence[Corridor | Unservable]) -> dict[int, str]:
+    return {c.sensor_index: c.reason for c in corridors if isinstance(c, Unservable)}
+
+
+def plan_from_state(
+    ctx: PlanContext,
+    state: VehicleState,
+    bits_remaining: ArrayLike,
+    *,
+    solver: str = "fast",
+    cache: SolverCache | None = None,
+    builder: InitialPathBuilder | None = None,
+    warm: Trajectory | None = None,
+    max_iters: int | None = None,
+    retries: int = 2,
+    compress: bool = True,
+    config: ScaConfig | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+) -> PlanResult:
+    """Plan from ``state``: initial path, Algorithm 4, exact check. Never raises on infeasibility.
+
+    ``warm`` is a previous trajectory already shifted to start at ``state``
+    (same slot grid); when given and long enough it is the SCA's first reference
+    instead of the initial path (whose horizon and dwell slots are still used).
+    """
+    t_start = clock()
+    mission = ctx.mission
+    bits = np.asarray(bits_remaining, dtype=float).reshape(-1)
+    build = builder or _default_builder()
+    cache = cache or SolverCache()
+    iters_cap = max_iters or mission.planner.sca_max_iters
+    init = build(
+        mission,
+        ctx.channel,
+        state,
+        ctx.jammers_xyh,
+        bits,
+        jammer_radius_m=ctx.jammer_radius_m if ctx.jammer_radius_m.size else None,
+        jammer_ids=list(ctx.jammer_ids),
+    )
+    corridors = init.corridors
+    unserv = _unservable(corridors)
+    n_slots = _initial_horizon(init, state, mission)
+    if warm is not None and warm.n_slots >= MIN_SLOTS:
+        n_slots = max(n_slots, warm.n_slots) if warm.n_slots < n_slots * 1.5 else n_slots
+    clearance_scale = 1.0
+    last_reasons: tuple[str, ...] = ()
+    total_iters = 0
+    outcome: ScaOutcome | None = None
+    feasible_result: PlanResult | None = None
+    for attempt in range(retries + 1):
+        p_init, kappa = _stretch(init, n_slots)
+        if warm is not None and attempt == 0 and warm.n_slots >= MIN_SLOTS:
+            p_init = _resample(warm.p, n_slots)
+        jam_slots = _per_slot_jammers(ctx, p_init)
+        problem = ScaProblem.build(
+            mission, ctx.channel, state, n_slots, jam_slots, bits, config=config, clearance_scale=clearance_scale
+        )
+        sub = _sub(problem, solver, cache)
+        try:
+            outcome = run_sca(problem, p_init, kappa, sub, max_iters=iters_cap, tol=mission.planner.sca_tol)
+        except SolverFailed as exc:
+            last_reasons = (f"subproblem failed with N = {n_slots}: {exc}",)
+            n_slots = math.ceil(n_slots * RETRY_GROWTH)
+            continue
+        total_iters += outcome.iterations
+        sol = outcome.solution
+        traj = _trajectory(state.t_s, problem.slot_s, sol.p, sol.v, sol.a, sol.j)
+        ok, reasons, sensors, clear = check_trajectory(
+            mission, ctx.channel, traj, jam_slots, bits, start=state, unservable=unserv
+        )
+        status: StatusName = "converged" if outcome.converged else "max_iters"
+        stats = SolveStats(
+            ms=(clock() - t_start) * 1e3,
+            iterations=total_iters,
+            status=status,
+            objective=sol.effort,
+            initializer=ctx.initializer,
+        )
+        result = PlanResult(
+            trajectory=traj,
+            feasible=ok,
+            reasons=reasons,
+            sensors=sensors,
+            corridors=corridors,
+            min_clearance_m=clear,
+            stats=stats,
+            notes=ctx.notes + outcome.slacks_active,
+        )
+        if ok:
+            feasible_result = result
+            break
+        last_reasons = reasons + outcome.slacks_active
+        if any("obstacle" in r for r in reasons):
+            clearance_scale *= 2.0
+        if any("goal" in r or "rest" in r for r in reasons) or any("slack" in s for s in outcome.slacks_active):
+            n_slots = math.ceil(n_slots * RETRY_GROWTH)
+        if not any(x in " ".join(reasons) for x in ("obstacle", "goal", "rest", "bits")):
+            break  # nothing a retry would change
+    if feasible_result is not None:
+        if compress and not np.any(bits > 0):
+            return _compress(
+                ctx,
+                state,
+                bits,
+                feasible_result,
+                sub_for=lambda pr: _sub(pr, solver, cache),
+                iters_cap=iters_cap,
+                config=config,
+                unserv=unserv,
+                t_start=t_start,
+                clock=clock,
+            )
+        return feasible_result
+    return _infeasible(
+        ctx, state, corridors, bits, last_reasons, outcome, total_iters, (clock() - t_start) * 1e3, unserv
+    )
+
+
+def _sub(problem: ScaProblem, solver: str, cache: SolverCache) -> SubproblemSolver:
+    return cache.get(problem) if solver == "fast" else ReferenceSolver()
+
+
+def _compress(
+    ctx: PlanContext,
+    state: VehicleState,
+    bits: FloatArray,
+    result: PlanResult,
+    *,
+    sub_for: Callable[[ScaProblem], SubproblemSolver],
+    iters_cap: int,
+    config: ScaConfig | None,
+    unserv: dict[int, str],
+    t_start: float,
+    clock: Callable[[], float],
+) -> PlanResult:
+    """With no data left to collect, fly the planned path in (near) minimum time.
+
+    The horizon of the initial path follows its own, longer polyline; the
+    optimised path is shorter, so N is reduced to the trapezoidal minimum time
+    along it (at the polytope's speed and acceleration) and re-solved from the
+    resampled solution. The shorter plan is kept only if it passes the check.
+    """
+    from companion.planning.initial_path import min_time_s
+
+    mission = ctx.mission
+    tr = result.trajectory
+    length = float(np.sum(np.linalg.norm(np.diff(tr.p, axis=0), axis=1)))
+    probe = ScaProblem.build(mission, ctx.channel, state, tr.n_slots, ctx.jammers_xyh, bits, config=config)
+    v0 = float(np.linalg.norm(state.v))
+    t_min = min_time_s(length, probe.v_h_lim, probe.a_h_lim, v0=min(v0, probe.v_h_lim))
+    n_target = max(MIN_SLOTS, math.ceil(t_min / mission.planner.slot_s) + 1)
+    best = result
+    total = result.stats.iterations
+    for _ in range(3):
+        if n_target >= best.trajectory.n_slots:
+            break
+        p_init = _resample(best.trajectory.p, n_target)
+        jam_slots = _per_slot_jammers(ctx, p_init)
+        problem = ScaProblem.build(mission, ctx.channel, state, n_target, jam_slots, bits, config=config)
+        kappa = np.zeros((problem.n_sensors, n_target + 1), dtype=bool)
+        try:
+            out = run_sca(problem, p_init, kappa, sub_for(problem), max_iters=iters_cap, tol=mission.planner.sca_tol)
+        except SolverFailed:
+            n_target += 1
+            continue
+        total += out.iterations
+        sol = out.solution
+        traj = _trajectory(state.t_s, problem.slot_s, sol.p, sol.v, sol.a, sol.j)
+        ok, _reasons, sensors, clear = check_trajectory(
+            mission, ctx.channel, traj, jam_slots, bits, start=state, unservable=unserv
+        )
+        if not ok:
+            n_target += 1
+            continue
+        status: StatusName = "converged" if out.converged else "max_iters"
+        best = replace(
+            result,
+            trajectory=traj,
+            sensors=sensors,
+            min_clearance_m=clear,
+            stats=replace(result.stats, iterations=total, status=status, objective=sol.effort),
+            notes=ctx.notes + out.slacks_active,
+        )
+        break
+    return replace(best, stats=replace(best.stats, ms=(clock() - t_start) * 1e3, iterations=total))
+
+
+def _resample(p: FloatArray, n_slots: int) -> FloatArray:
+    n0 = p.shape[0] - 1
+    if n0 == n_slots:
+        return p.copy()
+    grid = np.linspace(0.0, n0, n_slots + 1)
+    return np.column_stack([np.interp(grid, np.arange(n0 + 1), p[:, i]) for i in range(3)])
+
+
+def _infeasible(
+    ctx: PlanContext,
+    state: VehicleState,
+    corridors: tuple[Corridor | Unservable, ...],
+    bits: FloatArray,
+    reasons: tuple[str, ...],
+    outcome: ScaOutcome | None,
+    iterations: int,
+    ms: float,
+    unserv: dict[int, str],
+) -> PlanResult:
+    mission = ctx.mission
+    slot = mission.planner.slot_s
+    if outcome is not None:
+        sol = outcome.solution
+        traj = _trajectory(state.t_s, slot, sol.p, sol.v, sol.a, sol.j)
+        status: StatusName = "infeasible"
+        objective = sol.effort
+    else:
+        p = np.asarray(state.p, dtype=float)[None, :]
+        traj = Trajectory(t_s=np.array([state.t_s]), p=p, v=state.v[None, :], a=state.a[None, :], j=np.zeros((0, 3)))
+        status = "failed"
+        objective = float("nan")
+    _, _, sensors, clear = check_trajectory(mission, ctx.channel, traj, ctx.jammers_xyh, bits, unservable=unserv)
+    return PlanResult(
+        trajectory=traj,
+        feasible=False,
+        reasons=reasons or ("no plan passed the exact check",),
+        sensors=sensors,
+        corridors=corridors,
+        min_clearance_m=clear,
+        stats=SolveStats(ms=ms, iterations=iterations, status=status, objective=objective, initializer=ctx.initializer),
+        notes=ctx.notes,
+    )
+
+
+def plan_mission(
+    mission: Mission,
+    *,
+    initializer: str = "cfc",
+    t0_s: float = 0.0,
+    jammers: list[JammerEstimate] | None = None,
+    solver: str = "fast",
+    builder: InitialPathBuilder | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+) -> PlanResult:
+    """The offline global plan from ``mission.start`` at rest (spec §3 ``companion plan``).
+
+    Jammers: ``jammers`` if given, else their positions at ``t0_s`` (truth from
+    ``mission.sim``, else ``prior``; unknown ones are absent, with a note).
+    ``solver`` is "fast" (sparse, PIQP) or "reference" (CVXPY + Clarabel).
+    Infeasibility is reported in the result (``feasible=False``, ``reasons``).
+    """
+    if initializer == "astar":
+        raise PlanningError("astar initializer not available yet")
+    if initializer != "cfc":
+        raise PlanningError(f"initializer '{initializer}' is not a global planner (use cfc)")
+    if solver not in ("fast", "reference"):
+        raise PlanningError(f"unknown solver '{solver}' (fast or reference)")
+    ctx = context_for(mission, jammers, t0_s=t0_s, initializer=initializer)
+    bits = np.array([s.data_bits for s in mission.sensors], dtype=float)
+    state = VehicleState.at_rest(mission.start, t_s=t0_s)
+    return plan_from_state(ctx, state, bits, solver=solver, builder=builder, clock=clock)
+
+
+def context_for(
+    mission: Mission,
+    jammers: list[JammerEstimate] | None,
+    *,
+    t0_s: float = 0.0,
+    initializer: str = "cfc",
+    channel: Channel | None = None,
+) -> PlanContext:
+    """The jammers in use (estimates, or the mission's at t0) and the channel restricted to them."""
+    base = channel or Channel.from_mission(mission)
+    if jammers is None:
+        xyh, ids, notes, keep = jammers_at_start(mission, t0_s)
+        radius = np.zeros(len(keep))
+    else:
+        keep = [j.index for j in jammers if 0 <= j.index < len(mission.jammers)]
+        est = [j for j in jammers if 0 <= j.index < len(mission.jammers)]
+        xyh = np.array([[*j.position[:2], mission.jammers[j.index].height_m] for j in est], dtype=float).reshape(-1, 3)
+        ids = tuple(mission.jammers[j.index].id for j in est)
+        radius = np.array([j.radius_m for j in est], dtype=float)
+        missing = sorted(set(range(len(mission.jammers))) - set(keep))
+        notes = tuple(f"jammer {mission.jammers[i].id}: no estimate; treated as absent" for i in missing)
+    return PlanContext(
+        mission=mission,
+        channel=channel_with_jammers(base, keep),
+        jammers_xyh=xyh,
+        jammer_radius_m=radius,
+        jammer_ids=ids,
+        initializer=initializer,
+        notes=notes,
+    )
+
+
+def _num(x: float) -> float | None:
+    return None if not math.isfinite(x) else round(float(x), 6)
+
+
+def plan_to_json(result: PlanResult, mission: Mission) -> dict[str, Any]:
+    """The plan file of spec §5a (mission frame, SI units; bits and clearance from the exact check)."""
+    tr = result.trajectory
+    jerk = np.vstack([tr.j, np.zeros((1, 3))]) if tr.j.shape[0] == tr.p.shape[0] - 1 else np.zeros_like(tr.p)
+
+    def rows(a: FloatArray) -> list[list[float]]:
+        return np.round(np.asarray(a, dtype=float), 6).tolist()
+
+    corridors = []
+    for c in result.corridors:
+        if isinstance(c, Corridor):
+            corridors.append({"sensor_id": c.sensor_id, "height_m": c.height_m, "polygon": rows(c.polygon)})
+    return {
+        "mission": mission.name,
+        "feasible": bool(result.feasible),
+        "slot_s": mission.planner.slot_s,
+        "trajectory": {
+            "t_s": np.round(tr.t_s, 6).tolist(),
+            "position": rows(tr.p),
+            "velocity": rows(tr.v),
+            "acceleration": rows(tr.a),
+            "jerk": rows(jerk),
+        },
+        "sensors": [
+            {
+                "id": s.sensor_id,
+                "servable": s.servable,
+                "reason": s.reason,
+                "bits_required": s.bits_required,
+                "bits_collected": round(float(s.bits_collected), 1),
+            }
+            for s in result.sensors
+        ],
+        "corridors": corridors,
+        "min_clearance_m": _num(result.min_clearance_m),
+        "solve": {
+            "ms": round(result.stats.ms, 3),
+            "iterations": result.stats.iterations,
+            "status": result.stats.status,
+            "objective": _num(result.stats.objective),
+            "initializer": result.stats.initializer,
+        },
+        "reasons": list(result.reasons),
+        "notes": list(result.notes),
+    }

@@ -1,0 +1,136 @@
+"""Receding-horizon replanning, Algorithm 5 (errata: loop *while* ‖p - goal‖ > ζ; calls Algorithm 4).
+
+A :class:`Replanner` is built once per mission and keeps the fast solver's
+sparse structures (a structure built for N slots serves every shorter horizon,
+so the shrinking horizon of a flight reuses it). Each :meth:`Replanner.replan`:
+
+1. rebuilds the initial path (Algorithms 1-3) from the measured state, with the
+   corridors cut against the jammer estimates inflated by ``radius_m``;
+2. warm-starts the SCA from the last solution shifted by the elapsed slots
+   (when it is still a valid guess) and runs a few SCA iterations;
+3. checks the result exactly. It never raises on infeasibility: the result has
+   ``feasible=False`` and reasons, and the caller keeps its last valid trajectory.
+
+Near the goal it returns a short trajectory that ends at rest at the goal.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from companion.errors import PlanningError
+from companion.mission import Mission
+from companion.planning.channel import Channel
+from companion.planning.planner import (
+    MIN_SLOTS,
+    InitialPathBuilder,
+    SolverCache,
+    context_for,
+    plan_from_state,
+)
+from companion.planning.sca_fast import Backend
+from companion.planning.types import JammerEstimate, PlanResult, SolveStats, Trajectory, VehicleState
+
+__all__ = ["DEFAULT_ZETA_M", "WARM_MAX_ITERS", "Replanner"]
+
+DEFAULT_ZETA_M = 1.0  # ζ of Algorithm 5: "arrived" radius around the goal
+WARM_MAX_ITERS = 4  # SCA iterations per warm replan (a cold plan uses planner.sca_max_iters)
+AT_REST_MPS = 0.2
+
+
+class Replanner:
+    """Algorithm 5 for one mission: ``replan(state, jammers, bits_remaining) -> PlanResult``."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        *,
+        channel: Channel | None = None,
+        builder: InitialPathBuilder | None = None,
+        backend: Backend = "piqp",
+        zeta_m: float = DEFAULT_ZETA_M,
+        warm_max_iters: int = WARM_MAX_ITERS,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.mission = mission
+        self.channel = channel or Channel.from_mission(mission)
+        self.builder = builder
+        self.cache = SolverCache(backend)
+        self.zeta_m = zeta_m
+        self.warm_max_iters = warm_max_iters
+        self.clock = clock
+        self.last: PlanResult | None = None  # last *feasible* plan
+        self.replans = 0
+
+    def arrived(self, state: VehicleState) -> bool:
+        """The loop condition of Algorithm 5 (corrected): done once ‖p - goal‖ <= ζ."""
+        return bool(np.linalg.norm(np.asarray(state.p) - np.asarray(self.mission.goal)) <= self.zeta_m)
+
+    def _warm(self, state: VehicleState) -> Trajectory | None:
+        """The last plan shifted to ``state.t_s`` (whole slots elapsed), or None if unusable."""
+        last = self.last
+        if last is None:
+            return None
+        tr = last.trajectory
+        slot = tr.slot_s
+        if slot <= 0.0:
+            return None
+        shift = round((state.t_s - float(tr.t_s[0])) / slot)
+        if shift < 0 or tr.n_slots - shift < MIN_SLOTS:
+            return None
+        p = tr.p[shift:].copy()
+        p[0] = state.p  # the SCA starts from the measured state
+        return Trajectory(
+            t_s=tr.t_s[shift:] - tr.t_s[shift] + state.t_s, p=p, v=tr.v[shift:], a=tr.a[shift:], j=tr.j[shift:]
+        )
+
+    def replan(self, state: VehicleState, jammers: list[JammerEstimate], bits_remaining: ArrayLike) -> PlanResult:
+        """One receding-horizon step from the measured ``state``; never raises on infeasibility."""
+        t0 = self.clock()
+        self.replans += 1
+        bits = np.maximum(np.asarray(bits_remaining, dtype=float).reshape(-1), 0.0)
+        ctx = context_for(self.mission, jammers, channel=self.channel)
+        warm = self._warm(state)
+        try:
+            result = plan_from_state(
+                ctx,
+                state,
+                bits,
+                cache=self.cache,
+                builder=self.builder,
+                warm=warm,
+                max_iters=self.warm_max_iters if warm is not None else None,
+                retries=1 if warm is not None else 2,
+                clock=self.clock,
+            )
+        except (PlanningError, ValueError, ArithmeticError) as exc:
+            result = self._failed(state, f"replan failed: {exc}", t0)
+        if result.feasible:
+            self.last = result
+        return result
+
+    def _failed(self, state: VehicleState, reason: str, t0: float) -> PlanResult:
+        p = np.asarray(state.p, dtype=float)[None, :]
+        traj = Trajectory(
+            t_s=np.array([state.t_s]),
+            p=p,
+            v=np.asarray(state.v)[None, :],
+            a=np.asarray(state.a)[None, :],
+            j=np.zeros((0, 3)),
+        )
+        return PlanResult(
+            trajectory=traj,
+            feasible=False,
+            reasons=(reason,),
+            sensors=(),
+            corridors=(),
+            min_clearance_m=math.nan,
+            stats=SolveStats(
+                ms=(self.clock() - t0) * 1e3, iterations=0, status="failed", objective=math.nan, initializer="cfc"
+            ),
+        )

@@ -1,0 +1,456 @@
+"""Fast path of the SCA subproblem: sparse matrices built once per horizon, numbers rewritten.
+
+The subproblem of :mod:`companion.planning.sca` is assembled with the states as
+variables, z = [p0 v0 a0 j0 | p1 v1 a1 j1 | ... | pN vN aN | slacks], and the
+motion model (12)-(14) as sparse equality rows, so every row has a handful of
+non-zeros (only the data-volume row of each SN spans the horizon). The
+structure depends only on (N, K, M, F, δ); :class:`FastSubproblemSolver`
+builds it once and, per SCA iteration or replan, only rewrites the numbers that
+change (tangent normals, rate gradients, bounds, linear cost) — the
+``update(q=, l=, u=, Ax=)`` pattern of OSQP — and solves with the embedded QP
+solver (PIQP by default; OSQP and Clarabel for comparison).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from companion.errors import SolverFailed
+from companion.planning.sca import Linearization, QpSolution, ScaProblem, effort
+
+__all__ = ["Backend", "FastSubproblemSolver", "QpLayout"]
+
+Backend = Literal["piqp", "osqp", "clarabel"]
+FloatArray = NDArray[np.float64]
+# Lower bound given to rows that are switched off (pruned, κ = 0, Q = 0); far beyond any
+# value a row can take in a mission (positions ~1e3 m, rates ~1e2 r_th).
+RELAXED_BOUND = 1.0e7
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True, slots=True)
+class QpLayout:
+    """Index bookkeeping of z for horizon N, K sensors, M obstacles, F/2 facet pairs."""
+
+    n_slots: int
+    n_sensors: int
+    n_obstacles: int
+    n_facet_pairs: int
+
+    @property
+    def n_state(self) -> int:
+        return 12 * self.n_slots + 9
+
+    @property
+    def n_var(self) -> int:
+        return self.n_state + self.n_slots + 2 * self.n_sensors + self.n_sensors * (self.n_slots + 1)
+
+    def data_acc(self, k: int, n: int) -> int:
+        """Accumulated (model) data of SN k after slot n, in r_th·s (a chain, not one dense row)."""
+        return self.n_state + self.n_slots + 2 * self.n_sensors + k * (self.n_slots + 1) + n
+
+    def p(self, n: int) -> int:
+        return 12 * n
+
+    def v(self, n: int) -> int:
+        return 12 * n + 3
+
+    def a(self, n: int) -> int:
+        return 12 * n + 6
+
+    def j(self, n: int) -> int:
+        return 12 * n + 9
+
+    def s_obs(self, n: int) -> int:  # n = 1..N
+        return self.n_state + n - 1
+
+    def s_rate(self, k: int) -> int:
+        return self.n_state + self.n_slots + k
+
+    def s_data(self, k: int) -> int:
+        return self.n_state + self.n_slots + self.n_sensors + k
+
+    def block(self, start: int, width: int, n_from: int, n_to: int) -> IntArray:
+        """Indices (n_to - n_from, width) of a per-stage block for stages n_from..n_to-1."""
+        return (12 * np.arange(n_from, n_to)[:, None] + start + np.arange(width)[None, :]).astype(np.int64)
+
+
+class _Coo:
+    """Accumulates (row, col, value) triplets and remembers where each group starts."""
+
+    def __init__(self) -> None:
+        self.rows: list[IntArray] = []
+        self.cols: list[IntArray] = []
+        self.vals: list[FloatArray] = []
+        self.count = 0
+
+    def add(self, rows: Any, cols: Any, vals: Any) -> slice:
+        r = np.asarray(rows, dtype=np.int64).reshape(-1)
+        c = np.asarray(cols, dtype=np.int64).reshape(-1)
+        v = np.broadcast_to(np.asarray(vals, dtype=float), r.shape).astype(float)
+        self.rows.append(r)
+        self.cols.append(c)
+        self.vals.append(v)
+        start = self.count
+        self.count += r.size
+        return slice(start, self.count)
+
+    def csc(self, shape: tuple[int, int]) -> tuple[sp.csc_matrix, IntArray, FloatArray]:
+        """The CSC matrix, the map csc.data[i] = vals[perm[i]], and the value array."""
+        rows = np.concatenate(self.rows) if self.rows else np.zeros(0, dtype=np.int64)
+        cols = np.concatenate(self.cols) if self.cols else np.zeros(0, dtype=np.int64)
+        vals = np.concatenate(self.vals) if self.vals else np.zeros(0)
+        tag = sp.coo_matrix((np.arange(1, rows.size + 1, dtype=float), (rows, cols)), shape=shape).tocsc()
+        perm = (tag.data.astype(np.int64) - 1).astype(np.int64)
+        mat = sp.csc_matrix((vals[perm], tag.indices.copy(), tag.indptr.copy()), shape=shape)
+        return mat, perm, vals
+
+
+class FastSubproblemSolver:
+    """The subproblem as a sparse QP whose structure is built once (per N, K, M, F, δ)."""
+
+    def __init__(self, problem: ScaProblem, *, backend: Backend = "piqp", n_struct: int | None = None) -> None:
+        n_s = max(problem.n_slots, n_struct or 0)
+        self.layout = QpLayout(n_s, problem.n_sensors, problem.n_obstacles, problem.facet_normals.shape[0])
+        self.slot_s = problem.slot_s
+        self.backend: Backend = backend
+        self._build(problem)
+        self._solver: Any = None
+        self.last_iterations = 0
+
+    def compatible(self, problem: ScaProblem) -> bool:
+        lay = self.layout
+        return (
+            lay.n_slots >= problem.n_slots
+            and lay.n_sensors == problem.n_sensors
+            and lay.n_obstacles == problem.n_obstacles
+            and lay.n_facet_pairs == problem.facet_normals.shape[0]
+            and self.slot_s == problem.slot_s
+        )
+
+    # -- structure -------------------------------------------------------------
+
+    def _build(self, problem: ScaProblem) -> None:
+        lay = self.layout
+        n, k_sn, m_obs, f2 = lay.n_slots, lay.n_sensors, lay.n_obstacles, lay.n_facet_pairs
+        d = self.slot_s
+        # Equality rows: (12)-(14) for n = 0..N-1, 9 per stage.
+        eq = _Coo()
+        stages = np.arange(n)
+        for axis in range(3):
+            r_p = 9 * stages + axis
+            r_v = 9 * stages + 3 + axis
+            r_a = 9 * stages + 6 + axis
+            nxt = 12 * (stages + 1)
+            cur = 12 * stages
+            eq.add(r_p, nxt + axis, 1.0)
+            eq.add(r_p, cur + axis, -1.0)
+            eq.add(r_p, cur + 3 + axis, -d)
+            eq.add(r_p, cur + 6 + axis, -0.5 * d * d)
+            eq.add(r_p, cur + 9 + axis, -(d**3) / 6.0)
+            eq.add(r_v, nxt + 3 + axis, 1.0)
+            eq.add(r_v, cur + 3 + axis, -1.0)
+            eq.add(r_v, cur + 6 + axis, -d)
+            eq.add(r_v, cur + 9 + axis, -0.5 * d * d)
+            eq.add(r_a, nxt + 6 + axis, 1.0)
+            eq.add(r_a, cur + 6 + axis, -1.0)
+            eq.add(r_a, cur + 9 + axis, -d)
+        # Data chain per SN: D[k,n] - D[k,n-1] - δ κ grad·p_n = δ κ const (a dense data row would
+        # fill the KKT system; the chain keeps it sparse).
+        kk0, nc = np.meshgrid(np.arange(k_sn), np.arange(1, n + 1), indexing="ij")
+        rows_chain = 9 * n + kk0 * n + (nc - 1)
+        base = lay.data_acc(0, 0)
+        eq.add(rows_chain, base + kk0 * (n + 1) + nc, 1.0)
+        eq.add(rows_chain, base + kk0 * (n + 1) + nc - 1, -1.0)
+        self.a_chain = [eq.add(rows_chain, 12 * nc + axis, 0.0) for axis in range(3)]
+        self.n_eq = 9 * n + k_sn * n
+        self.A_eq, self._a_perm, self._a_vals = eq.csc((self.n_eq, lay.n_var))
+        self.b_eq = np.zeros(self.n_eq)
+
+        g = _Coo()
+        row = 0
+        slots = np.arange(1, n + 1)
+        normals = problem.facet_normals
+        # (26d)/(26e): facet pairs of the horizontal polygon, two-sided rows.
+        self.r_vel = row
+        for f in range(f2):
+            rr = row + f * n + (slots - 1)
+            g.add(rr, 12 * slots + 3, normals[f, 0])
+            g.add(rr, 12 * slots + 4, normals[f, 1])
+        row += f2 * n
+        self.r_acc = row
+        for f in range(f2):
+            rr = row + f * n + (slots - 1)
+            g.add(rr, 12 * slots + 6, normals[f, 0])
+            g.add(rr, 12 * slots + 7, normals[f, 1])
+        row += f2 * n
+        # Obstacles: xy tangent rows (normals change) and z rows, per (n, m).
+        self.r_obs_xy = row
+        nn, mm = np.meshgrid(slots, np.arange(m_obs), indexing="ij")  # (N, M)
+        rr = row + (nn - 1) * m_obs + mm
+        self.g_obs_x = g.add(rr, 12 * nn, 0.0)
+        self.g_obs_y = g.add(rr, 12 * nn + 1, 0.0)
+        g.add(rr, lay.n_state + nn - 1, 1.0)
+        row += n * m_obs
+        self.r_obs_z = row
+        rr = row + (nn - 1) * m_obs + mm
+        g.add(rr, 12 * nn + 2, 1.0)
+        g.add(rr, lay.n_state + nn - 1, 1.0)
+        row += n * m_obs
+        # Rate rows per (k, n): grad·p_n + σ_k >= lb.
+        self.r_rate = row
+        kk, nr = np.meshgrid(np.arange(k_sn), slots, indexing="ij")  # (K, N)
+        rr = row + kk * n + (nr - 1)
+        self.g_rate = [g.add(rr, 12 * nr + axis, 0.0) for axis in range(3)]
+        g.add(rr, lay.n_state + n + kk, 1.0)
+        row += k_sn * n
+        # Data rows per k: Σ_n coef·p_n + s_k >= lb.
+        self.r_data = row
+        g.add(row + np.arange(k_sn), [lay.data_acc(k, n) for k in range(k_sn)], 1.0)
+        g.add(row + np.arange(k_sn), lay.n_state + n + k_sn + np.arange(k_sn), 1.0)
+        row += k_sn
+        self.n_rows = row
+        self.G, self._g_perm, self._g_vals = g.csc((row, lay.n_var))
+
+        # Diagonal Hessian pattern (every variable gets an entry so the pattern never changes).
+        self.P = sp.diags(np.ones(lay.n_var), format="csc")
+        self.P.data[:] = 0.0
+        self.P.sort_indices()
+
+    # -- numbers -------------------------------------------------------------------
+
+    def _pad(self, problem: ScaProblem, lin: Linearization) -> Linearization:
+        """Extend a shorter horizon to the structure's: the extra slots sit at the goal."""
+        extra = self.layout.n_slots - problem.n_slots
+        if extra == 0:
+            return lin
+
+        def pad(a: Any, value: Any) -> Any:
+            tail = np.broadcast_to(np.asarray(value, dtype=a.dtype), (extra, *a.shape[1:]))
+            return np.concatenate([a, tail], axis=0)
+
+        def pad_k(a: Any, value: Any) -> Any:
+            tail = np.broadcast_to(np.asarray(value, dtype=a.dtype), (a.shape[0], extra, *a.shape[2:]))
+            return np.concatenate([a, tail], axis=1)
+
+        return Linearization(
+            p_ref=pad(lin.p_ref, problem.goal),
+            kappa=pad_k(lin.kappa, False),
+            lam_xy=pad(lin.lam_xy, 0.0),
+            lam_z=pad(lin.lam_z, 1.0),
+            obs_active=pad(lin.obs_active, False),
+            obs_normal=pad(lin.obs_normal, 0.0),
+            obs_rhs=pad(lin.obs_rhs, 0.0),
+            rate_grad=pad_k(lin.rate_grad, 0.0),
+            rate_const=pad_k(lin.rate_const, 0.0),
+            prox=pad(lin.prox, 0.0),
+        )
+
+    def _numbers(self, problem: ScaProblem, lin_in: Linearization) -> dict[str, Any]:
+        lay = self.layout
+        n, k_sn, m_obs, f2 = lay.n_slots, lay.n_sensors, lay.n_obstacles, lay.n_facet_pairs
+        n_act = problem.n_slots
+        lin = self._pad(problem, lin_in)
+        cfg = problem.config
+        w = problem.weights
+        s = problem.obj_scale
+        # Hessian diagonal (objective ½ zᵀPz + cᵀz).
+        pdiag = np.zeros(lay.n_var)
+        c = np.zeros(lay.n_var)
+        vi = lay.block(3, 3, 1, n + 1)
+        ai = lay.block(6, 3, 1, n + 1)
+        ji = lay.block(9, 3, 0, n)
+        pi = lay.block(0, 3, 1, n + 1)
+        pdiag[vi] = 2.0 * s * w[0]
+        pdiag[ai] = 2.0 * s * w[1]
+        pdiag[ji] = 2.0 * s * w[2]
+        prox = lin.prox[1:, None]
+        pdiag[pi] += 2.0 * prox
+        c[pi] += -2.0 * prox * lin.p_ref[1:]
+        c[lay.n_state : lay.n_state + n] = cfg.penalty_obstacle
+        c[lay.n_state + n : lay.n_state + n + k_sn] = cfg.penalty_rate
+        c[lay.n_state + n + k_sn : lay.data_acc(0, 0)] = cfg.penalty_data
+        const = float(np.sum(lin.prox[1:, None] * lin.p_ref[1:] ** 2))
+
+        # Variable bounds: start and end states fixed, heights, v_z and a_z, slacks >= 0.
+        xl = np.full(lay.n_var, -np.inf)
+        xu = np.full(lay.n_var, np.inf)
+        xl[0:3] = xu[0:3] = problem.p0
+        xl[3:6] = xu[3:6] = problem.v0
+        xl[6:9] = xu[6:9] = problem.a0
+        hz = pi[:, 2]
+        xl[hz], xu[hz] = problem.h_min, problem.h_max
+        xl[vi[:, 2]], xu[vi[:, 2]] = -problem.v_z_lim, problem.v_z_lim
+        xl[ai[:, 2]], xu[ai[:, 2]] = -problem.a_z_lim, problem.a_z_lim
+        # End state (26h) at slot n_act; slots beyond (structure padding) hold at the goal.
+        for stage in range(n_act, n + 1):
+            at = 12 * stage
+            xl[at : at + 3] = xu[at : at + 3] = problem.goal
+            xl[at + 3 : at + 9] = xu[at + 3 : at + 9] = 0.0
+            if stage < n:
+                xl[at + 9 : at + 12] = xu[at + 9 : at + 12] = 0.0
+        xl[lay.n_state : lay.data_acc(0, 0)] = 0.0
+        for k in range(k_sn):
+            xl[lay.data_acc(k, 0)] = xu[lay.data_acc(k, 0)] = 0.0
+
+        # Constraint matrix values that change, and the row bounds.
+        vals = self._g_vals
+        vals[self.g_obs_x] = lin.obs_normal[1:, :, 0].reshape(-1)
+        vals[self.g_obs_y] = lin.obs_normal[1:, :, 1].reshape(-1)
+        for axis in range(3):
+            vals[self.g_rate[axis]] = lin.rate_grad[:, 1:, axis].reshape(-1)
+        g_data = vals[self._g_perm]
+        # Data chain: -δ κ grad on p_n, δ κ const on the right-hand side.
+        k_mask = np.concatenate([lin_in.kappa.astype(float), np.zeros((k_sn, n - n_act))], axis=1)
+        k_mask[:, 0] = 0.0
+        if problem.bits_required.size:
+            k_mask *= (problem.bits_required > 0)[:, None]
+        coef = problem.slot_s * lin.rate_grad * k_mask[:, :, None]
+        avals = self._a_vals
+        for axis in range(3):
+            avals[self.a_chain[axis]] = -coef[:, 1:, axis].reshape(-1)
+        a_data = avals[self._a_perm]
+        b_eq = np.zeros(self.n_eq)
+        b_eq[9 * n :] = (problem.slot_s * lin.rate_const * k_mask)[:, 1:].reshape(-1)
+        need = problem.bits_required / problem.r_th * (1.0 + cfg.data_margin)
+        lb_data = np.where(problem.bits_required > 0, need, -np.inf)
+
+        hl = np.full(self.n_rows, -np.inf)
+        hu = np.full(self.n_rows, np.inf)
+        hl[self.r_vel : self.r_vel + f2 * n] = -problem.v_h_lim
+        hu[self.r_vel : self.r_vel + f2 * n] = problem.v_h_lim
+        hl[self.r_acc : self.r_acc + f2 * n] = -problem.a_h_lim
+        hu[self.r_acc : self.r_acc + f2 * n] = problem.a_h_lim
+        lb_xy, lb_z = lin.obstacle_rows(problem)  # padded slots are inactive (-inf)
+        hl[self.r_obs_xy : self.r_obs_xy + n * m_obs] = lb_xy[1:].reshape(-1)
+        hl[self.r_obs_z : self.r_obs_z + n * m_obs] = lb_z[1:].reshape(-1)
+        rate_lb = np.concatenate([lin_in.rate_rows(problem), np.full((k_sn, n - n_act), -np.inf)], axis=1)
+        hl[self.r_rate : self.r_rate + k_sn * n] = rate_lb[:, 1:].reshape(-1)
+        hl[self.r_data : self.r_data + k_sn] = lb_data
+        # Relaxed rows get a loose finite bound: the rows stay in the structure, and
+        # PIQP does not warn about rows unbounded on both sides.
+        hl = np.maximum(hl, -RELAXED_BOUND)
+        return {
+            "pdiag": pdiag,
+            "c": c,
+            "const": const,
+            "xl": xl,
+            "xu": xu,
+            "g_data": g_data,
+            "a_data": a_data,
+            "b_eq": b_eq,
+            "hl": hl,
+            "hu": hu,
+        }
+
+    # -- solve -----------------------------------------------------------------------
+
+    def solve(self, problem: ScaProblem, lin: Linearization) -> QpSolution:
+        if not self.compatible(problem):
+            raise ValueError("problem does not match the solver's structure")
+        num = self._numbers(problem, lin)
+        self.P.data[:] = num["pdiag"]
+        self.G.data[:] = num["g_data"]
+        self.A_eq.data[:] = num["a_data"]
+        self.b_eq = num["b_eq"]
+        if self.backend == "piqp":
+            z, status, iters = self._solve_piqp(num)
+        elif self.backend == "osqp":
+            z, status, iters = self._solve_osqp(num)
+        else:
+            z, status, iters = self._solve_clarabel(num)
+        self.last_iterations = iters
+        return self._unpack(problem, z, num, status, iters)
+
+    def _solve_piqp(self, num: dict[str, Any]) -> tuple[FloatArray, str, int]:
+        import piqp
+
+        if self._solver is None:
+            solver = piqp.SparseSolver()
+            solver.settings.verbose = False
+            solver.settings.compute_timings = False
+            solver.setup(self.P, num["c"], self.A_eq, self.b_eq, self.G, num["hl"], num["hu"], num["xl"], num["xu"])
+            self._solver = solver
+        else:
+            self._solver.update(
+                P=self.P, c=num["c"], G=self.G, h_l=num["hl"], h_u=num["hu"], x_l=num["xl"], x_u=num["xu"]
+            )
+        status = self._solver.solve()
+        if status != piqp.PIQP_SOLVED:
+            raise SolverFailed(f"fast subproblem (piqp): {status}")
+        return np.asarray(self._solver.result.x, dtype=float), "solved", int(self._solver.result.info.iter)
+
+    def _stacked(self, num: dict[str, Any]) -> tuple[sp.csc_matrix, FloatArray, FloatArray]:
+        lay = self.layout
+        eye = sp.identity(lay.n_var, format="csc")
+        a = sp.vstack([self.A_eq, self.G, eye], format="csc")
+        lo = np.concatenate([self.b_eq, num["hl"], num["xl"]])
+        hi = np.concatenate([self.b_eq, num["hu"], num["xu"]])
+        return a, lo, hi
+
+    def _solve_osqp(self, num: dict[str, Any]) -> tuple[FloatArray, str, int]:
+        import osqp
+
+        a, lo, hi = self._stacked(num)
+        lo = np.where(np.isfinite(lo), lo, -1e30)
+        hi = np.where(np.isfinite(hi), hi, 1e30)
+        p_upper = sp.triu(self.P, format="csc")
+        if self._solver is None:
+            solver = osqp.OSQP()
+            solver.setup(
+                p_upper, num["c"], a, lo, hi, verbose=False, eps_abs=1e-6, eps_rel=1e-6, max_iter=200000, polishing=True
+            )
+            self._solver = solver
+        else:
+            self._solver.update(Px=p_upper.data, q=num["c"], Ax=a.data, l=lo, u=hi)
+        res = self._solver.solve()
+        if res.info.status_val not in (1, 2):
+            raise SolverFailed(f"fast subproblem (osqp): {res.info.status}")
+        return np.asarray(res.x, dtype=float), "solved", int(res.info.iter)
+
+    def _solve_clarabel(self, num: dict[str, Any]) -> tuple[FloatArray, str, int]:
+        import clarabel
+
+        a, lo, hi = self._stacked(num)
+        n_eq = self.A_eq.shape[0]
+        fin_hi = np.isfinite(hi[n_eq:])
+        fin_lo = np.isfinite(lo[n_eq:])
+        ineq = a[n_eq:]
+        a_cl = sp.vstack([a[:n_eq], ineq[fin_hi], -ineq[fin_lo]], format="csc")
+        b_cl = np.concatenate([hi[:n_eq], hi[n_eq:][fin_hi], -lo[n_eq:][fin_lo]])
+        cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(int(fin_hi.sum() + fin_lo.sum()))]
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        solver = clarabel.DefaultSolver(sp.triu(self.P, format="csc"), num["c"], a_cl, b_cl, cones, settings)
+        sol = solver.solve()
+        if str(sol.status) not in ("Solved", "AlmostSolved"):
+            raise SolverFailed(f"fast subproblem (clarabel): {sol.status}")
+        return np.asarray(sol.x, dtype=float), "solved", int(sol.iterations)
+
+    def _unpack(self, problem: ScaProblem, z: FloatArray, num: dict[str, Any], status: str, iters: int) -> QpSolution:
+        lay = self.layout
+        n_s, k_sn = lay.n_slots, lay.n_sensors
+        n = problem.n_slots
+        p = z[lay.block(0, 3, 0, n + 1)]
+        v = z[lay.block(3, 3, 0, n + 1)]
+        a = z[lay.block(6, 3, 0, n + 1)]
+        j = z[lay.block(9, 3, 0, n)]
+        obj = float(0.5 * np.sum(num["pdiag"] * z * z) + num["c"] @ z + num["const"])
+        return QpSolution(
+            p=p.copy(),
+            v=v.copy(),
+            a=a.copy(),
+            j=j.copy(),
+            objective=obj,
+            effort=effort(problem.weights, v, a, j),
+            slack_obstacle=np.concatenate([[0.0], np.maximum(z[lay.n_state : lay.n_state + n], 0.0)]),
+            slack_rate=np.maximum(z[lay.n_state + n_s : lay.n_state + n_s + k_sn], 0.0),
+            slack_data=np.maximum(z[lay.n_state + n_s + k_sn : lay.data_acc(0, 0)], 0.0),
+            status=status,
+            solver_iterations=iters,
+        )
