@@ -180,6 +180,7 @@ class MavConnection:
                 await self._group.__aexit__(exc_type, exc, tb)
         finally:
             self._release()
+        await asyncio.sleep(0)  # let the transports' connection_lost callbacks run before returning
 
     def _release(self) -> None:
         self._telemetry.close(LinkError("MAVLink connection is closed"))

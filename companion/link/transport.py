@@ -241,11 +241,14 @@ class TcpServerTransport:
             self._writer.close()
         _set_nodelay(writer)
         self._writer = writer
-        with contextlib.suppress(OSError):
-            while data := await reader.read(_READ_SIZE):
-                self._rx.put(data)
-        if self._writer is writer:
-            self._writer = None
+        try:
+            with contextlib.suppress(OSError):
+                while data := await reader.read(_READ_SIZE):
+                    self._rx.put(data)
+        finally:
+            writer.close()
+            if self._writer is writer:
+                self._writer = None
 
     async def send(self, data: bytes) -> None:
         writer = self._writer

@@ -276,10 +276,13 @@ async def test_tlog_reads_back_with_mavutil(tmp_path: Path) -> None:
     log = mavutil.mavlink_connection(str(path))
     seen: dict[tuple[str, int], int] = {}
     stamps: list[float] = []
-    while (msg := log.recv_match()) is not None:
-        key = (msg.get_type(), msg.get_srcComponent())
-        seen[key] = seen.get(key, 0) + 1
-        stamps.append(msg._timestamp)
+    try:
+        while (msg := log.recv_match()) is not None:
+            key = (msg.get_type(), msg.get_srcComponent())
+            seen[key] = seen.get(key, 0) + 1
+            stamps.append(msg._timestamp)
+    finally:
+        log.close()
     assert seen[("COMMAND_LONG", 191)] == 3
     assert seen[("COMMAND_ACK", 1)] == 3
     assert seen[("HEARTBEAT", 1)] >= 3 and seen[("HEARTBEAT", 191)] >= 1
