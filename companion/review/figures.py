@@ -341,7 +341,7 @@ def _view3d(plt: Any, runs: Sequence[Run]) -> Any:
     if mission is not None:
         ang = np.linspace(0, 2 * np.pi, 30)
         for i, ob in enumerate(mission.obstacles):
-            hz = np.array([0.0, min(ob.height_m, max(h_top * 1.5, 50.0))])
+            hz = np.array([0.0, min(ob.height_m, max(h_top * 1.5, 50.0))])  # tall towers cut at the view's top
             a, z = np.meshgrid(ang, hz)
             ax.plot_surface(ob.center[1] + ob.radius_m * np.sin(a), ob.center[0] + ob.radius_m * np.cos(a), z,
                             color="0.5", alpha=0.35, linewidth=0, label="obstacle" if i == 0 else None)
@@ -353,11 +353,18 @@ def _view3d(plt: Any, runs: Sequence[Run]) -> Any:
         tr = run.record.track
         if tr is None:
             continue
-        ax.plot(tr.p[:, 1], tr.p[:, 0], tr.p[:, 2], color="tab:blue" if len(runs) == 1 else col, lw=2,
-                label=_label(run, runs, "flown path"))
+        c = "tab:blue" if len(runs) == 1 else col
+        ax.plot(tr.p[:, 1], tr.p[:, 0], tr.p[:, 2], color=c, lw=2, label=_label(run, runs, "flown path"))
+        # The ground shadow gives the eye the depth a 3-D projection hides.
+        ax.plot(tr.p[:, 1], tr.p[:, 0], np.zeros(len(tr.p)), color=c, lw=0.8, ls="--", alpha=0.5,
+                label=_label(run, runs, "ground track"))
+    lims = [ax.get_xlim3d(), ax.get_ylim3d(), ax.get_zlim3d()]
+    spans = [hi - lo for lo, hi in lims]
+    # Heights are ~10x smaller than distances: exaggerate h so the climb is visible, say so on the axis.
+    ax.set_box_aspect((spans[0], spans[1], max(spans[2], 0.3 * max(spans[0], spans[1]))))
     ax.set_xlabel("east y [m]")
     ax.set_ylabel("north x [m]")
-    ax.set_zlabel("height h [m]")
+    ax.set_zlabel("height h [m] (exaggerated)")
     ax.set_title("3-D view of the flight")
     ax.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
