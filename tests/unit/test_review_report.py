@@ -145,7 +145,7 @@ def test_missing_input_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(UavdcError, match="no such file"):
         review(tmp_path / "nope", tmp_path / "out")
     (tmp_path / "empty").mkdir()
-    with pytest.raises(UavdcError, match="no flight.tlog"):
+    with pytest.raises(UavdcError, match=r"no flight\.tlog"):
         review(tmp_path / "empty", tmp_path / "out")
 
 
