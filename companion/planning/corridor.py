@@ -123,16 +123,16 @@ def _clip(poly: FloatArray, normal: FloatArray, offset: float) -> FloatArray:
     s = poly @ normal - offset
     if float(s.max()) <= 1e-9:
         return poly  # the usual case: the convex inscribed polygon already respects the cut
-    out: list[FloatArray] = []
-    n = poly.shape[0]
-    for i in range(n):
-        j = (i + 1) % n
-        if s[i] <= 1e-9:
-            out.append(poly[i])
-        if (s[i] <= 1e-9) != (s[j] <= 1e-9):
-            t = s[i] / (s[i] - s[j])
-            out.append(poly[i] + t * (poly[j] - poly[i]))
-    return np.array(out).reshape(-1, 2)
+    keep = s <= 1e-9
+    s_next = np.roll(s, -1)
+    cross = keep != np.roll(keep, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(cross, s / (s - s_next), 0.0)
+    hit = poly + t[:, None] * (np.roll(poly, -1, axis=0) - poly)
+    # Per vertex i: v_i if kept, then the crossing on edge (i, i+1) if any — in boundary order.
+    cand = np.stack([poly, hit], axis=1).reshape(-1, 2)
+    mask = np.stack([keep, cross], axis=1).reshape(-1)
+    return np.asarray(cand[mask], dtype=float)
 
 
 def _dedupe(poly: FloatArray, tol_m: float = 1e-6) -> FloatArray:
@@ -208,6 +208,8 @@ def find_corridor(
     rad = np.zeros(n_jam) if jammer_radius_m is None else np.asarray(jammer_radius_m, dtype=float).reshape(-1)
     if rad.shape[0] != n_jam:
         raise ValueError(f"jammer_radius_m has {rad.shape[0]} entries for {n_jam} jammers")
+    if n_jam and n_jam != channel.jammer_power_w.shape[0]:
+        raise ValueError(f"{n_jam} jammer positions for a channel with {channel.jammer_power_w.shape[0]} jammers")
     ids = list(jammer_ids) if jammer_ids is not None else [f"#{j}" for j in range(n_jam)]
     sn_xy = np.asarray(channel.sensor_pos[k, :2], dtype=float)
     thr = channel.sinr_threshold * (1.0 + SINR_MARGIN)

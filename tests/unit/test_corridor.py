@@ -206,3 +206,11 @@ def test_find_corridors_one_entry_per_sensor_in_order() -> None:
     out = find_corridors(ch, jam, 30.0, box=m.box(), sensor_ids=[s.id for s in m.sensors])
     assert [c.sensor_id for c in out] == [s.id for s in m.sensors]
     assert all(isinstance(c, Corridor) for c in out)
+
+
+def test_mismatched_jammer_arrays_are_a_usage_error() -> None:
+    m, ch = _one_jammer_mission()
+    with pytest.raises(ValueError, match="jammer"):
+        find_corridor(ch, 0, np.zeros((2, 3)), 30.0, box=m.box(), sensor_id="sn1")
+    with pytest.raises(ValueError, match="jammer_radius_m"):
+        find_corridor(ch, 0, np.zeros((1, 3)), 30.0, box=m.box(), sensor_id="sn1", jammer_radius_m=[1.0, 2.0])
