@@ -177,7 +177,12 @@ class MavConnection:
             task.cancel()
         try:
             if self._group is not None:
-                await self._group.__aexit__(exc_type, exc, tb)
+                # Only a cancellation is the group's business; an error of the body must reach the
+                # caller as itself, not wrapped in an ExceptionGroup.
+                if exc_type is not None and issubclass(exc_type, asyncio.CancelledError):
+                    await self._group.__aexit__(exc_type, exc, tb)
+                else:
+                    await self._group.__aexit__(None, None, None)
         finally:
             self._release()
         await asyncio.sleep(0)  # let the transports' connection_lost callbacks run before returning
@@ -428,7 +433,7 @@ class MavConnection:
                    timeout_s: float | None = None) -> Any:
         """The next matching message; :class:`LinkLost` on silence or after ``timeout_s``."""
         self._require_open()
-        sub = self._telemetry.subscribe(types, system=system, component=component, maxlen=1)
+        sub = self._telemetry.subscribe(types, system=system, component=component, maxlen=16)
         try:
             return (await self._telemetry.wait(sub, timeout_s=timeout_s)).msg
         finally:
