@@ -10,12 +10,14 @@ periodically and on close, so the event loop never waits on the disk per packet.
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
 from companion.errors import LinkError
 
-__all__ = ["TlogWriter"]
+__all__ = ["TlogRecord", "TlogWriter", "read_tlog"]
 
 _STAMP = struct.Struct(">Q")
 _BUFFER_BYTES = 256 * 1024
@@ -63,3 +65,46 @@ class TlogWriter:
     @property
     def is_open(self) -> bool:
         return self._file is not None
+
+
+@dataclass(frozen=True, slots=True)
+class TlogRecord:
+    """One packet of a tlog with its timestamp (seconds since the UNIX epoch)."""
+
+    unix_s: float
+    packet: bytes
+
+
+def read_tlog(path: str | Path) -> Iterator[TlogRecord]:
+    """Records of a tlog in file order, without decoding (for replay into a transport).
+
+    Raises :class:`LinkError` at the first record that is not a MAVLink 1/2 packet, naming its offset;
+    a truncated last record (a recording cut by a crash) ends the iteration.
+    """
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise LinkError(f"cannot read tlog {path}: {exc}") from exc
+    offset = 0
+    while offset + _STAMP.size + 2 <= len(data):
+        (stamp_us,) = _STAMP.unpack_from(data, offset)
+        start = offset + _STAMP.size
+        length = _packet_length(data, start)
+        if length is None:
+            raise LinkError(f"tlog {path}: no MAVLink packet at byte {start}")
+        if start + length > len(data):
+            return
+        yield TlogRecord(unix_s=stamp_us / 1e6, packet=data[start:start + length])
+        offset = start + length
+
+
+def _packet_length(data: bytes, start: int) -> int | None:
+    magic, payload_len = data[start], data[start + 1]
+    if magic == 0xFD:  # MAVLink 2: 10-byte header, CRC, optional 13-byte signature
+        if start + 2 >= len(data):
+            return 12 + payload_len
+        signed = data[start + 2] & 0x01
+        return 12 + payload_len + (13 if signed else 0)
+    if magic == 0xFE:  # MAVLink 1: 6-byte header, CRC
+        return 8 + payload_len
+    return None

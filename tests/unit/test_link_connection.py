@@ -290,3 +290,25 @@ async def test_signing_signs_outgoing_and_rejects_unsigned() -> None:
     assert "key=<32 bytes>" in repr(signing)
     with pytest.raises(ValueError, match="32 bytes"):
         Signing(b"short")
+
+
+async def test_recorded_tlog_replays_into_a_fresh_connection(tmp_path: Any) -> None:
+    from companion.link.tlog import read_tlog
+
+    ours, theirs = MemoryTransport.pair()
+    peer = Peer(theirs, component=158)
+    path = tmp_path / "flight.tlog"
+    async with asyncio.timeout(5), MavConnection([ours], system_id=1, tlog=path, heartbeat_period_s=60) as conn:
+        stream = conn.messages("JAMMER_BEARING")
+        for j in range(4):
+            await peer.send(bearing(peer, j))
+            await anext(stream)
+    incoming = [r.packet for r in read_tlog(path) if r.packet[6] == 158]  # v2 header byte 6: source component
+    assert len(incoming) == 4
+    ours, theirs = MemoryTransport.pair()
+    async with asyncio.timeout(5), MavConnection([ours], system_id=1, heartbeat_period_s=60) as replay:
+        stream = replay.messages("JAMMER_BEARING", system=1, component=158)
+        for packet in incoming:
+            await theirs.send(packet)
+        got = [(await anext(stream)).jammer_id for _ in incoming]
+    assert got == [0, 1, 2, 3]

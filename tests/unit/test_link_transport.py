@@ -66,3 +66,29 @@ def test_tlog_unwritable_path_raises_link_error(tmp_path: pathlib.Path) -> None:
     (tmp_path / "file").write_text("x")
     with pytest.raises(LinkError, match="cannot write tlog"):
         TlogWriter(tmp_path / "file" / "flight.tlog").open()
+
+
+def test_read_tlog_round_trips_mavlink1_mavlink2_and_signed(tmp_path: pathlib.Path) -> None:
+    from companion.link.dialect import uavdc as mavlink
+    from companion.link.tlog import read_tlog
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    beat = mav.heartbeat_encode(2, 12, 0, 0, 4)
+    v2 = bytes(beat.pack(mav))
+    v1 = bytes(beat.pack(mav, force_mavlink1=True))
+    mav.signing.secret_key, mav.signing.sign_outgoing = bytes(32), True
+    signed = bytes(beat.pack(mav))
+    path = tmp_path / "x.tlog"
+    writer = TlogWriter(path)
+    writer.open()
+    for i, packet in enumerate((v2, v1, signed)):
+        writer.write(packet, 1000.0 + i)
+    writer.close()
+    with path.open("ab") as f:
+        f.write((5).to_bytes(8, "big") + v2[:4])  # a record cut short by a crash
+    records = list(read_tlog(path))
+    assert [r.packet for r in records] == [v2, v1, signed]
+    assert [r.unix_s for r in records] == [1000.0, 1001.0, 1002.0]
+    path.write_bytes((1).to_bytes(8, "big") + b"\x00\x05garbage")
+    with pytest.raises(LinkError, match="byte 8"):
+        list(read_tlog(path))
