@@ -1,0 +1,138 @@
+"""Tuning of the jammer tracker, one frozen dataclass with documented defaults.
+
+The paper assumes the jammers' positions are known "from the radiation source"
+(Section 2); these numbers size the bearing-only tracker that supplies them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["TrackerConfig"]
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerConfig:
+    """Parameters of :class:`~companion.estimation.tracker.JammerTracker`.
+
+    Motion model (nearly-constant velocity, white acceleration):
+
+    * ``accel_psd_m2ps3`` -- power spectral density q of the white acceleration.
+      1.0 m²/s³ lets the velocity wander by ~1 m/s per √s, enough for a jammer
+      turning on a 30 m circle at 4 m/s (0.6 m/s²) or reversing at 5 m/s.
+    * ``speed_max_mps`` -- fastest plausible jammer; the velocity estimate is
+      projected back inside it and it sizes the velocity prior.
+    * ``static_prob`` / ``log_odds_max`` / ``static_walk_m2ps`` -- the prior probability
+      that a jammer is static (:mod:`companion.estimation.multimodel`), the clip of the
+      static-vs-moving log-odds (e^-7 ≈ 0.1 %: a model can come back within a few
+      bearings), and the random walk (m²/s) of a static jammer's position.
+      ``reseed_sigma_m``: a model with no weight left is restarted from the other one
+      once that one's position 1-sigma is below this.
+
+    Initialisation:
+
+    * ``prior_sigma_m`` -- 1-sigma of a mission ``prior`` position (large: a prior
+      is a guess); also the position uncertainty after a very long gap.
+    * ``tri_*`` -- triangulation of jammers without a prior: bearings kept at most
+      every ``tri_min_interval_s`` in a ring of ``tri_buffer_len`` within the last
+      ``tri_window_s``; a fix needs ``tri_min_inliers`` consistent bearings whose
+      directions differ by at least ``tri_min_angle_deg``, a fitted 1-sigma of at most
+      ``tri_max_rel_sigma`` times its range, a position 1-sigma (with the jammer's possible
+      motion) of at most ``tri_max_sigma_m`` and a range of at most ``max_range_m``.
+
+    Robustness:
+
+    * ``gate_nis`` -- an innovation with ν²/S above this is an outlier
+      (chi-square, 1 dof: 9.0 is the 3-sigma gate, 0.27 % false rejections).
+    * ``reacquire_after_n`` consecutive gated bearings mean the filter, not the
+      sensor, is wrong: the covariance is multiplied by ``reacquire_inflation``.
+    * ``min_interval_s`` -- bearings of one jammer closer in time than this are
+      dropped (duplicates and floods; correlated bearings must not be fused as
+      independent ones). 5 ms allows a 200 Hz sensor.
+    * ``max_predict_s`` -- a gap longer than this is not predicted through: the
+      velocity is forgotten and the position uncertainty reset to ``prior_sigma_m``.
+    * ``time_confirm_n`` -- a time stamp that goes backwards, or jumps ahead by more
+      than ``max_predict_s``, is rejected unless this many consecutive messages agree
+      on the new time base (sensor reboot, long pause); then the track is re-based.
+    * ``stddev_min_deg`` / ``stddev_max_deg`` -- a reported bearing 1-sigma is
+      raised to the floor (no sensor is perfect; protects against 0) and rejected
+      above the ceiling (useless).
+    * ``bearing_abs_max_deg`` -- bearings are wrapped into [0, 360); beyond this
+      magnitude they are garbage and rejected.
+
+    Range information besides bearings (fused only with an accepted bearing):
+
+    * ``use_elevation`` -- fuse ``elevation_deg`` when measured (σ = the bearing's σ);
+      informative only when the vehicle and the jammer fly at different heights.
+    * ``use_power`` / ``power_sigma_db`` -- fuse ``power_dbm`` through the path loss of
+      (6)-(7) with the mission's jammer power, μ0 and α; 1-sigma of fading plus
+      unmodelled antenna gains. 3 dB is generous for Rician K = 10 dB fading.
+
+    Output:
+
+    * ``radius_sigma`` -- ``radius_m`` = this many sigmas of the largest axis of the
+      position covariance, at least ``radius_min_m``, at most ``radius_max_m``.
+    """
+
+    accel_psd_m2ps3: float = 1.0
+    speed_max_mps: float = 10.0
+    static_prob: float = 0.5
+    log_odds_max: float = 7.0
+    reseed_sigma_m: float = 10.0
+    static_walk_m2ps: float = 0.01
+    prior_sigma_m: float = 100.0
+    max_range_m: float = 5000.0
+    min_range_m: float = 1.0
+
+    tri_buffer_len: int = 48
+    tri_min_interval_s: float = 0.2
+    tri_window_s: float = 6.0
+    tri_min_inliers: int = 5
+    tri_min_inlier_fraction: float = 0.6
+    tri_min_angle_deg: float = 8.0
+    tri_max_sigma_m: float = 60.0
+    tri_max_rel_sigma: float = 0.2
+    tri_attempt_interval_s: float = 0.5
+
+    gate_nis: float = 9.0
+    reacquire_after_n: int = 10
+    reacquire_inflation: float = 4.0
+    min_interval_s: float = 0.005
+    max_predict_s: float = 60.0
+    time_confirm_n: int = 5
+    stddev_min_deg: float = 0.2
+    stddev_max_deg: float = 45.0
+    bearing_abs_max_deg: float = 3600.0
+    use_elevation: bool = True
+    use_power: bool = True
+    power_sigma_db: float = 3.0
+
+    radius_sigma: float = 3.0
+    radius_min_m: float = 1.0
+    radius_max_m: float = 2000.0
+
+    def __post_init__(self) -> None:
+        positive = (
+            "accel_psd_m2ps3", "speed_max_mps", "log_odds_max", "reseed_sigma_m", "static_walk_m2ps",
+            "prior_sigma_m", "max_range_m", "min_range_m", "tri_min_interval_s", "tri_window_s",
+            "tri_min_angle_deg", "tri_max_sigma_m", "tri_max_rel_sigma", "gate_nis", "reacquire_inflation",
+            "max_predict_s", "stddev_min_deg", "stddev_max_deg", "bearing_abs_max_deg", "power_sigma_db",
+            "radius_sigma", "radius_min_m", "radius_max_m",
+        )  # fmt: skip
+        for name in positive:
+            value = getattr(self, name)
+            if not value > 0 or value != value or value == float("inf"):
+                raise ValueError(f"TrackerConfig.{name} must be a finite number > 0, got {value!r}")
+        for name in ("tri_buffer_len", "tri_min_inliers", "reacquire_after_n", "time_confirm_n"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"TrackerConfig.{name} must be >= 1")
+        if self.tri_min_inliers < 2 or self.tri_buffer_len < self.tri_min_inliers:
+            raise ValueError("TrackerConfig: need 2 <= tri_min_inliers <= tri_buffer_len")
+        if self.stddev_min_deg > self.stddev_max_deg or self.radius_min_m > self.radius_max_m:
+            raise ValueError("TrackerConfig: minimum above maximum")
+        if self.min_interval_s < 0 or self.tri_attempt_interval_s < 0:
+            raise ValueError("TrackerConfig: intervals must be >= 0")
+        if not 0 < self.static_prob < 1:
+            raise ValueError("TrackerConfig.static_prob must be in (0, 1)")
+        if not 0 < self.tri_min_inlier_fraction <= 1:
+            raise ValueError("TrackerConfig.tri_min_inlier_fraction must be in (0, 1]")

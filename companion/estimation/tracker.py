@@ -1,0 +1,476 @@
+"""Jammer tracking from JAMMER_BEARING messages (spec §4): one bearing EKF per mission jammer.
+
+The paper takes the jammers' positions as known from "location technology
+according to the radiation source" (Section 2, refs. [26, 27]) and feeds them to
+the SINR model (7) and the corridors of Algorithm 1; this module is that
+technology for a direction-finding payload. Per jammer:
+
+* a nearly-constant-velocity iterated EKF (:mod:`companion.estimation.ekf`) of
+  (x, y, vx, vy) at the jammer's known height, fed with azimuths;
+* initialised from the mission ``prior`` (σ = ``prior_sigma_m``, velocity 0 ± speed_max),
+  or, without a prior, by robust triangulation (:mod:`companion.estimation.triangulation`)
+  of bearings taken along the vehicle's path. Until then the track is
+  :attr:`TrackStatus.UNKNOWN`;
+* defended against bad input: every message is validated, and anything unusable
+  is dropped and counted in :attr:`JammerTracker.counters` -- :meth:`JammerTracker.update_bearing`
+  never raises.
+
+Unknown jammers: :meth:`JammerTracker.estimates` still returns one
+:class:`~companion.planning.types.JammerEstimate` per mission jammer, in mission
+order. An unknown jammer's estimate sits at the centre of the mission box with a
+``radius_m`` reaching every corner of the box (and a matching covariance), so a
+planner that cuts corridors against ``radius_m`` is cautious without special
+cases. Use :meth:`JammerTracker.status` (or :meth:`JammerTracker.known_estimates`)
+to tell such a placeholder from a real track.
+
+Times are vehicle seconds passed in by the caller (no clock inside).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import operator
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.estimation.bearing import wrap_deg
+from companion.estimation.config import TrackerConfig
+from companion.estimation.ekf import bearing_innovation, elevation_innovation, power_innovation
+from companion.estimation.multimodel import MultiModelFilter
+from companion.estimation.triangulation import Fix, triangulate
+from companion.mission import MAX_COORD_M, Mission
+from companion.planning.types import JammerEstimate
+
+__all__ = ["JammerTracker", "TrackStatus", "TrackerCounters"]
+
+FloatArray = NDArray[np.float64]
+
+
+class TrackStatus(enum.Enum):
+    """Whether a jammer's estimate comes from a filter or is the whole-box placeholder."""
+
+    UNKNOWN = "unknown"  # no prior and no triangulation yet
+    TRACKING = "tracking"  # the EKF runs (from the prior or a triangulation)
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerCounters:
+    """How many messages went where (a snapshot; every rejection has its own reason).
+
+    ``received`` = ``accepted`` + ``buffered`` + every rejection counter.
+    ``wrapped`` (bearings outside [0, 360) that were folded in), the elevation and
+    power counters (optional fields of a message), ``triangulated``, ``dropped``,
+    ``reacquired`` and ``time_rebased`` count events, not messages.
+    """
+
+    received: int = 0
+    accepted: int = 0  # fused into an EKF
+    buffered: int = 0  # kept for the triangulation of an unknown jammer
+    thinned: int = 0  # unknown jammer, too soon after the last kept bearing
+    bad_id: int = 0
+    bad_time: int = 0  # NaN, inf or negative time stamp
+    bad_bearing: int = 0  # NaN, inf or absurdly large
+    bad_stddev: int = 0  # NaN, inf, <= 0 or above stddev_max_deg
+    bad_vehicle: int = 0  # vehicle position not 3 finite numbers within the mission range
+    time_backwards: int = 0
+    time_jump: int = 0  # ahead by more than max_predict_s, not (yet) confirmed
+    rate_limited: int = 0  # closer than min_interval_s to the last used bearing (duplicates, floods)
+    gated: int = 0  # innovation outside the NIS gate (outliers)
+    degenerate: int = 0  # the vehicle is on top of the estimate: no bearing geometry
+    internal_error: int = 0  # a numerical failure inside the filter; the message is dropped
+    wrapped: int = 0
+    bad_elevation: int = 0  # elevation not NaN but unusable (inf, beyond ±90): the field is ignored
+    bad_power: int = 0  # power not NaN but unusable (inf, absurd): the field is ignored
+    elevation_fused: int = 0
+    elevation_gated: int = 0
+    power_fused: int = 0
+    power_gated: int = 0
+    triangulated: int = 0
+    dropped: int = 0  # triangulated tracks the bearings kept contradicting, back to UNKNOWN
+    reacquired: int = 0
+    time_rebased: int = 0
+
+    @property
+    def rejected(self) -> int:
+        """Messages not used at all (everything but ``accepted`` and ``buffered``)."""
+        return self.received - self.accepted - self.buffered
+
+
+_COUNTER_NAMES = tuple(f.name for f in fields(TrackerCounters))
+
+
+class _Track:
+    """Mutable per-jammer state: the filter, or the triangulation ring buffer before it."""
+
+    __slots__ = (
+        "ekf",
+        "gate_streak",
+        "height_m",
+        "index",
+        "last_attempt_t",
+        "last_kept_t",
+        "last_t",
+        "prior",
+        "ring_b",
+        "ring_len",
+        "ring_next",
+        "ring_o",
+        "ring_s",
+        "ring_t",
+        "time_streak",
+        "time_streak_last",
+        "triangulated",
+    )  # fmt: skip
+
+    def __init__(self, index: int, height_m: float, buffer_len: int) -> None:
+        self.index = index
+        self.height_m = height_m
+        self.ekf: MultiModelFilter | None = None
+        self.prior: tuple[float, float] | None = None
+        self.last_t: float | None = None  # time of the last message that passed the time checks
+        self.time_streak = 0
+        self.time_streak_last = math.nan
+        self.gate_streak = 0
+        self.triangulated = False  # the filter started from a triangulation (not a mission prior)
+        self.ring_o = np.zeros((buffer_len, 2))
+        self.ring_b = np.zeros(buffer_len)
+        self.ring_s = np.zeros(buffer_len)
+        self.ring_t = np.zeros(buffer_len)
+        self.ring_len = 0
+        self.ring_next = 0
+        self.last_kept_t = -math.inf
+        self.last_attempt_t = -math.inf
+
+
+class JammerTracker:
+    """Bearing-only trackers of a mission's jammers.
+
+    ``JammerTracker(mission, config=TrackerConfig())``; feed
+    :meth:`update_bearing` (or :meth:`update_message`) and read
+    :meth:`estimates` at the planner's time.
+    """
+
+    def __init__(self, mission: Mission, *, config: TrackerConfig | None = None) -> None:
+        self.config = config if config is not None else TrackerConfig()
+        cfg = self.config
+        self._counts = dict.fromkeys(_COUNTER_NAMES, 0)
+        self._tracks: list[_Track] = []
+        for i, jammer in enumerate(mission.jammers):
+            track = _Track(i, float(jammer.height_m), cfg.tri_buffer_len)
+            track.prior = None if jammer.prior is None else (float(jammer.prior[0]), float(jammer.prior[1]))
+            self._restart(track, 0.0)
+            self._tracks.append(track)
+        # Received power at 1 m, dBm: P_j μ0 of (7); the path loss is d^-α.
+        self._ref_dbm = [10.0 * math.log10(j.tx_power_mw * mission.radio.mu0) for j in mission.jammers]
+        self._alpha = float(mission.radio.path_loss_exponent)
+        box = mission.box()
+        self._box_centre = np.array([0.5 * (box.x_m[0] + box.x_m[1]), 0.5 * (box.y_m[0] + box.y_m[1])])
+        self._box_radius_m = 0.5 * math.hypot(box.x_m[1] - box.x_m[0], box.y_m[1] - box.y_m[0])
+
+    # -- input --------------------------------------------------------------
+
+    @property
+    def n_jammers(self) -> int:
+        return len(self._tracks)
+
+    @property
+    def counters(self) -> TrackerCounters:
+        return TrackerCounters(**self._counts)
+
+    def update_message(self, msg: Any, vehicle_xyh: Any) -> bool:
+        """Fuse a decoded JAMMER_BEARING message (``time_usec`` -> seconds); see :meth:`update_bearing`."""
+        try:
+            t_s = float(msg.time_usec) * 1e-6
+            args = (msg.jammer_id, msg.bearing_deg, msg.stddev_deg)
+        except (AttributeError, TypeError, ValueError, OverflowError):
+            self._counts["received"] += 1
+            self._counts["bad_time"] += 1
+            return False
+        return self.update_bearing(
+            t_s, args[0], args[1], args[2], vehicle_xyh,
+            elevation_deg=getattr(msg, "elevation_deg", math.nan), power_dbm=getattr(msg, "power_dbm", math.nan),
+        )  # fmt: skip
+
+    def update_bearing(
+        self, t_s: Any, jammer_id: Any, bearing_deg: Any, stddev_deg: Any, vehicle_xyh: Any, *,
+        elevation_deg: Any = math.nan, power_dbm: Any = math.nan,
+    ) -> bool:  # fmt: skip
+        """Fuse one bearing (deg, from north clockwise, vehicle to jammer) taken at ``t_s`` from ``vehicle_xyh``.
+
+        ``elevation_deg`` and ``power_dbm`` (NaN = not measured, as in JAMMER_BEARING)
+        add range information when present; they are fused only with an accepted bearing.
+        Returns True when the bearing was used (fused, or kept for triangulation).
+        Never raises: unusable input is counted in :attr:`counters` and dropped.
+        """
+        c = self._counts
+        c["received"] += 1
+        cfg = self.config
+        # Cheap checks first, so a flood of garbage costs a few comparisons per message.
+        try:
+            idx = operator.index(jammer_id)
+        except TypeError:
+            idx = -1
+        if isinstance(jammer_id, bool) or not 0 <= idx < len(self._tracks):
+            c["bad_id"] += 1
+            return False
+        try:
+            t = float(t_s)
+            b = float(bearing_deg)
+            sd = float(stddev_deg)
+        except (TypeError, ValueError, OverflowError):
+            c["bad_time"] += 1
+            return False
+        if not (math.isfinite(t) and t >= 0.0):
+            c["bad_time"] += 1
+            return False
+        if not (math.isfinite(b) and abs(b) <= cfg.bearing_abs_max_deg):
+            c["bad_bearing"] += 1
+            return False
+        if not (math.isfinite(sd) and 0.0 < sd <= cfg.stddev_max_deg):
+            c["bad_stddev"] += 1
+            return False
+        try:
+            xyh = np.asarray(vehicle_xyh, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            c["bad_vehicle"] += 1
+            return False
+        if xyh.shape != (3,) or not bool(np.all(np.abs(xyh) <= MAX_COORD_M)):  # NaN fails <=
+            c["bad_vehicle"] += 1
+            return False
+        if not 0.0 <= b < 360.0:
+            c["wrapped"] += 1
+            b = wrap_deg(b)
+        track = self._tracks[idx]
+        if not self._time_ok(track, t):
+            return False
+        if track.last_t is None and track.ekf is not None:
+            track.ekf.set_time(t)  # a mission prior describes the jammer when its bearings start
+        track.last_t = t
+        bearing_rad = math.radians(b)
+        sigma_rad = math.radians(max(sd, cfg.stddev_min_deg))
+        el = self._optional(elevation_deg, 90.0, "bad_elevation") if cfg.use_elevation else math.nan
+        pw = self._optional(power_dbm, 250.0, "bad_power") if cfg.use_power else math.nan
+        try:
+            if track.ekf is None:
+                return self._buffer(track, t, bearing_rad, sigma_rad, xyh[0:2])
+            return self._fuse(track.ekf, track, t, bearing_rad, sigma_rad, xyh, math.radians(el), pw)
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+            # The filter may be half-updated: restart it rather than keep a poisoned state.
+            c["internal_error"] += 1
+            self._restart(track, t)
+            return False
+
+    def _restart(self, track: _Track, t: float) -> None:
+        """Back to the mission prior (or UNKNOWN without one)."""
+        cfg = self.config
+        track.triangulated = False
+        track.gate_streak = 0
+        track.ring_len = 0
+        if track.prior is None:
+            track.ekf = None
+            return
+        x0 = np.array([track.prior[0], track.prior[1], 0.0, 0.0])
+        p0 = np.diag([cfg.prior_sigma_m**2] * 2 + [cfg.speed_max_mps**2] * 2)
+        track.ekf = MultiModelFilter(x0, p0, t, static_prob=cfg.static_prob, speed_max_mps=cfg.speed_max_mps)
+
+    def _time_ok(self, track: _Track, t: float) -> bool:
+        """Order, rate and jump checks on one jammer's time stamps; re-bases on a confirmed new clock."""
+        cfg = self.config
+        c = self._counts
+        last = track.last_t
+        if last is None:
+            return True
+        if last <= t <= last + cfg.max_predict_s:
+            track.time_streak = 0
+            if t - last < cfg.min_interval_s:
+                c["rate_limited"] += 1
+                return False
+            return True
+        # Inconsistent with this track's clock: a bad stamp, or a new time base (reboot, long pause)
+        # which we believe once time_confirm_n messages in a row agree with each other.
+        prev = track.time_streak_last
+        consistent = track.time_streak > 0 and prev <= t <= prev + cfg.max_predict_s
+        track.time_streak = track.time_streak + 1 if consistent else 1
+        track.time_streak_last = t
+        if track.time_streak < cfg.time_confirm_n:
+            c["time_backwards" if t < last else "time_jump"] += 1
+            return False
+        c["time_rebased"] += 1
+        track.time_streak = 0
+        if track.ekf is not None:
+            # The real elapsed time is unknown (or too long to predict through): keep the
+            # position, forget the velocity.
+            track.ekf.forget_velocity(cfg.prior_sigma_m, cfg.speed_max_mps, cfg.static_prob)
+            track.ekf.set_time(t)
+        track.ring_len = 0  # bearings of an older clock cannot be triangulated with new ones
+        track.last_kept_t = -math.inf
+        track.last_attempt_t = -math.inf
+        return True
+
+    def _optional(self, value: Any, abs_max: float, counter: str) -> float:
+        """An optional message field: NaN = not measured; anything else unusable is counted and ignored."""
+        try:
+            v = float(value)
+        except (TypeError, ValueError, OverflowError):
+            self._counts[counter] += 1
+            return math.nan
+        if math.isnan(v):
+            return v
+        if not abs(v) <= abs_max:
+            self._counts[counter] += 1
+            return math.nan
+        return v
+
+    def _fuse(self, ekf: MultiModelFilter, track: _Track, t: float, bearing_rad: float, sigma_rad: float,
+              xyh: FloatArray, elevation_rad: float, power_dbm: float) -> bool:  # fmt: skip
+        cfg = self.config
+        c = self._counts
+        ekf.predict_to(t, cfg.accel_psd_m2ps3, cfg.static_walk_m2ps)
+        r_min = cfg.min_range_m
+        gates = (cfg.gate_nis, cfg.log_odds_max, cfg.reacquire_after_n, cfg.reseed_sigma_m)
+        out = ekf.update(lambda x: bearing_innovation(x, bearing_rad, sigma_rad, xyh, r_min), *gates)
+        if out == "accepted":
+            if not math.isnan(elevation_rad):
+                h_j = track.height_m
+                el = ekf.update(lambda x: elevation_innovation(x, elevation_rad, sigma_rad, xyh, h_j, r_min),
+                                *gates)  # fmt: skip
+                c["elevation_fused" if el == "accepted" else "elevation_gated"] += 1
+            if not math.isnan(power_dbm):
+                h_j, ref, alpha, s_db = track.height_m, self._ref_dbm[track.index], self._alpha, cfg.power_sigma_db
+                pw = ekf.update(lambda x: power_innovation(x, power_dbm, s_db, xyh, h_j, ref, alpha, r_min),
+                                *gates)  # fmt: skip
+                c["power_fused" if pw == "accepted" else "power_gated"] += 1
+            if not ekf.is_finite():
+                raise ArithmeticError("non-finite EKF state")
+            ekf.limit_speed(cfg.speed_max_mps)
+            track.gate_streak = 0
+            c["accepted"] += 1
+            return True
+        if out == "degenerate":
+            c["degenerate"] += 1
+            return False
+        c["gated"] += 1
+        track.gate_streak += 1
+        if track.gate_streak >= cfg.reacquire_after_n and track.triangulated:
+            # A triangulated track that the bearings keep contradicting was a wrong fix
+            # (outliers that agreed by chance): forget it and triangulate afresh.
+            track.ekf = None
+            track.triangulated = False
+            track.gate_streak = 0
+            c["dropped"] += 1
+        elif track.gate_streak >= cfg.reacquire_after_n:
+            # A run of "outliers" this long is the filter being wrong (e.g. a manoeuvre):
+            # widen the covariance until the bearings fit again.
+            ekf.inflate(cfg.reacquire_inflation, cfg.radius_max_m / cfg.radius_sigma, cfg.speed_max_mps)
+            track.gate_streak = 0
+            c["reacquired"] += 1
+        return False
+
+    def _buffer(self, track: _Track, t: float, bearing_rad: float, sigma_rad: float, vehicle_xy: FloatArray) -> bool:
+        cfg = self.config
+        c = self._counts
+        if t - track.last_kept_t < cfg.tri_min_interval_s:
+            c["thinned"] += 1
+            return False
+        k = track.ring_next
+        track.ring_o[k] = vehicle_xy
+        track.ring_b[k] = bearing_rad
+        track.ring_s[k] = sigma_rad
+        track.ring_t[k] = t
+        track.ring_next = (k + 1) % cfg.tri_buffer_len
+        track.ring_len = min(track.ring_len + 1, cfg.tri_buffer_len)
+        track.last_kept_t = t
+        c["buffered"] += 1
+        if t - track.last_attempt_t >= cfg.tri_attempt_interval_s:
+            track.last_attempt_t = t
+            self._try_triangulate(track, t)
+        return True
+
+    def _try_triangulate(self, track: _Track, t: float) -> None:
+        cfg = self.config
+        n = track.ring_len
+        sel = np.nonzero(track.ring_t[:n] >= t - cfg.tri_window_s)[0]
+        result = triangulate(
+            track.ring_o[sel], track.ring_b[sel], track.ring_s[sel], track.ring_t[sel],
+            speed_max_mps=cfg.speed_max_mps, min_angle_deg=cfg.tri_min_angle_deg,
+            min_inliers=cfg.tri_min_inliers, min_inlier_fraction=cfg.tri_min_inlier_fraction,
+            max_sigma_m=cfg.tri_max_sigma_m, max_range_m=cfg.max_range_m,
+            max_rel_sigma=cfg.tri_max_rel_sigma, gate_sigma=math.sqrt(cfg.gate_nis),
+        )  # fmt: skip
+        if not isinstance(result, Fix):
+            return
+        p0 = np.zeros((4, 4))
+        p0[0:2, 0:2] = result.cov
+        p0[2, 2] = p0[3, 3] = cfg.speed_max_mps**2
+        x0 = np.array([result.position[0], result.position[1], 0.0, 0.0])
+        track.ekf = MultiModelFilter(x0, p0, t, static_prob=cfg.static_prob, speed_max_mps=cfg.speed_max_mps)
+        track.triangulated = True
+        track.ring_len = 0
+        self._counts["triangulated"] += 1
+
+    # -- output -------------------------------------------------------------
+
+    def status(self, index: int) -> TrackStatus:
+        return TrackStatus.UNKNOWN if self._tracks[index].ekf is None else TrackStatus.TRACKING
+
+    def estimate(self, index: int, t_s: float, *, horizon_s: float = 0.0) -> JammerEstimate:
+        """Jammer ``index`` predicted to ``t_s`` (never retrodicted: an older ``t_s`` gives the latest state).
+
+        ``radius_m`` = ``radius_sigma`` sigmas of the largest axis of the position
+        covariance predicted to ``t_s + horizon_s``, so it also covers the constant-velocity
+        prediction ``xyh(dt)`` for any 0 <= dt <= ``horizon_s``; clamped to
+        [``radius_min_m``, ``radius_max_m``]. An UNKNOWN jammer gets the whole-box placeholder.
+        """
+        if not (math.isfinite(t_s) and math.isfinite(horizon_s) and horizon_s >= 0.0):
+            raise ValueError(f"estimate needs finite t_s and horizon_s >= 0, got {t_s!r}, {horizon_s!r}")
+        cfg = self.config
+        track = self._tracks[index]
+        ekf = track.ekf
+        if ekf is None:
+            r = self._box_radius_m
+            s = r / cfg.radius_sigma
+            cov = np.diag([s * s, s * s, cfg.speed_max_mps**2, cfg.speed_max_mps**2])
+            return JammerEstimate(index=index, position=self._box_centre.copy(), velocity=np.zeros(2),
+                                  height_m=track.height_m, cov=cov, radius_m=r)  # fmt: skip
+        x, p = self._predicted(track, ekf, t_s)
+        p_h = self._predicted(track, ekf, t_s + horizon_s)[1] if horizon_s > 0 else p
+        sigma_max = math.sqrt(max(float(np.max(np.linalg.eigvalsh(p_h[0:2, 0:2]))), 0.0))
+        radius = min(max(cfg.radius_sigma * sigma_max, cfg.radius_min_m), cfg.radius_max_m)
+        return JammerEstimate(index=index, position=x[0:2].copy(), velocity=x[2:4].copy(),
+                              height_m=track.height_m, cov=p, radius_m=radius)  # fmt: skip
+
+    def _predicted(self, track: _Track, ekf: MultiModelFilter, t_s: float) -> tuple[FloatArray, FloatArray]:
+        cfg = self.config
+        dt = t_s - ekf.t_s
+        if dt <= 0.0 or track.last_t is None:  # a prior does not age before the jammer's first bearing
+            return ekf.combined()
+        if dt > cfg.max_predict_s:
+            x, p = ekf.combined()
+            pos_var = max(cfg.prior_sigma_m**2, float(np.max(np.linalg.eigvalsh(p[0:2, 0:2]))))
+            return np.array([x[0], x[1], 0.0, 0.0]), np.diag([pos_var, pos_var] + [cfg.speed_max_mps**2] * 2)
+        return ekf.combined(dt, cfg.accel_psd_m2ps3, cfg.static_walk_m2ps)
+
+    def estimates(self, t_s: float, *, horizon_s: float = 0.0) -> list[JammerEstimate]:
+        """One estimate per mission jammer, in mission order (UNKNOWN ones are placeholders)."""
+        return [self.estimate(i, t_s, horizon_s=horizon_s) for i in range(len(self._tracks))]
+
+    def known_estimates(self, t_s: float, *, horizon_s: float = 0.0) -> list[JammerEstimate]:
+        """Estimates of the TRACKING jammers only (``index`` tells which)."""
+        return [
+            self.estimate(i, t_s, horizon_s=horizon_s)
+            for i in range(len(self._tracks))
+            if self._tracks[i].ekf is not None
+        ]
+
+    def error_m(self, t_s: float, true_xy: Any) -> FloatArray:
+        """Horizontal error (J,) of each estimate at ``t_s`` against ``true_xy`` (J, 2); NaN while UNKNOWN."""
+        truth = np.asarray(true_xy, dtype=float).reshape(len(self._tracks), 2)
+        out = np.full(len(self._tracks), math.nan)
+        for i, track in enumerate(self._tracks):
+            if track.ekf is not None:
+                out[i] = float(np.hypot(*(self.estimate(i, t_s).position - truth[i])))
+        return out
