@@ -24,6 +24,7 @@ __all__ = ["FIGURES", "FigureSpec", "Rendered", "Run", "Skipped", "render"]
 FloatArray = NDArray[np.float64]
 _DPI = 100
 _MAX_CORRIDOR_SNAPSHOTS = 4
+_MAX_ESTIMATES_SHOWN = 150
 
 
 class Skipped(Exception):
@@ -169,7 +170,7 @@ def _jammers(ax: Any, run: Run) -> None:
         xy = np.array([jammers_xy(mission, float(t)) for t in ts])  # (T, J, 2)
         for j, jid in enumerate(ids):
             col = colors[j % len(colors)]
-            ax.plot(xy[:, j, 1], xy[:, j, 0], "-", color=col, lw=1.0, alpha=0.8, label=f"{jid} true track")
+            ax.plot(xy[:, j, 1], xy[:, j, 0], "-", color=col, lw=1.2, alpha=0.9, zorder=4, label=f"{jid} true track")
             ax.plot(xy[-1, j, 1], xy[-1, j, 0], "x", color=col, ms=10, mew=2.5)
     est: dict[str, list[tuple[float, float]]] = {}
     for rec in run.record.planner:
@@ -185,7 +186,8 @@ def _jammers(ax: Any, run: Run) -> None:
         j = ids.index(key) if key in ids else n
         col = colors[j % len(colors)]
         a = np.array(pts)
-        ax.plot(a[:, 1], a[:, 0], ".", color=col, ms=4, alpha=0.6, label=f"{key} estimates")
+        shown = a[:: max(1, len(a) // _MAX_ESTIMATES_SHOWN)]  # an hour of 1 Hz replans would hide the truth
+        ax.plot(shown[:, 1], shown[:, 0], ".", color=col, ms=4, alpha=0.5, label=f"{key} estimates")
         ax.plot(a[-1, 1], a[-1, 0], "P", color=col, ms=10, mec="k", label=f"{key} last estimate")
 
 
