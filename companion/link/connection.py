@@ -189,9 +189,11 @@ class MavConnection:
 
     def _release(self) -> None:
         self._telemetry.close(LinkError("MAVLink connection is closed"))
-        for link in self._links:
+        opened = [link.transport for link in self._links]
+        given = [spec for spec in self._link_specs if not isinstance(spec, str | LinkUrl) and spec not in opened]
+        for transport in [*opened, *given]:  # given transports are owned even if opening stopped early
             with contextlib.suppress(Exception):
-                link.transport.close()
+                transport.close()
         if self._tlog is not None:
             self._tlog.close()
 

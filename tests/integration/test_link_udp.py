@@ -288,3 +288,19 @@ async def test_tlog_reads_back_with_mavutil(tmp_path: Path) -> None:
     assert seen[("HEARTBEAT", 1)] >= 3 and seen[("HEARTBEAT", 191)] >= 1
     assert sum(seen.values()) == counters.rx_messages + counters.tx_messages
     assert stamps == sorted(stamps) and stamps[-1] - stamps[0] < 30
+
+
+async def test_failed_open_raises_link_error_and_closes_given_transports() -> None:
+    from companion.errors import LinkError
+    from companion.link.transport import MemoryTransport
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        ours, theirs = MemoryTransport.pair()
+        conn = MavConnection([f"udpin:127.0.0.1:{port}", ours], system_id=1)
+        with pytest.raises(LinkError, match="cannot open udpin"):
+            await conn.__aenter__()
+    with pytest.raises(LinkLost, match="peer closed"):
+        async with asyncio.timeout(1):
+            await theirs.recv()
