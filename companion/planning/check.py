@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.mission import Mission
+from companion.planning.bspline import UniformBSpline
 from companion.planning.channel import Channel
 from companion.planning.types import SensorOutcome, Trajectory, VehicleState
 
@@ -33,27 +34,25 @@ END_SPEED_TOL_MPS = 0.5
 START_POSITION_TOL_M = 1.0
 HEIGHT_TOL_M = 0.05
 
-# Uniform cubic B-spline basis (eq. 67 with the standard first row [1, 4, 1, 0]).
-_M4 = np.array([[1.0, 4.0, 1.0, 0.0], [-3.0, 0.0, 3.0, 0.0], [3.0, -6.0, 3.0, 0.0], [-1.0, 3.0, -3.0, 1.0]]) / 6.0
+def spline_samples(
+    points: FloatArray,
+    slot_s: float,
+    hz: float,
+    start_state: tuple[FloatArray, FloatArray, FloatArray] | None = None,
+) -> FloatArray:
+    """The uniform cubic B-spline (64)-(67) the vehicle flies through the slot positions, sampled at ``hz``.
 
-
-def spline_samples(points: FloatArray, slot_s: float, hz: float) -> FloatArray:
-    """Uniform cubic B-spline (64)-(67) of the slot positions, sampled at ``hz``.
-
-    The control points are the slot positions with each end repeated twice, so
-    the curve starts at p[0] and ends at p[N]; one knot interval per slot.
+    Built as the setpoint stream builds it (:meth:`UniformBSpline.from_points`,
+    ending at rest; from ``start_state`` when given), sampled from its first to
+    its last knot.
     """
     pts = np.asarray(points, dtype=float)
     if pts.shape[0] < 2:
         return pts.copy()
-    ctrl = np.vstack([pts[:1], pts[:1], pts, pts[-1:], pts[-1:]])
-    per = max(1, int(np.ceil(slot_s * hz)))
-    s = np.arange(per) / per
-    basis = np.column_stack([np.ones_like(s), s, s * s, s**3]) @ _M4  # (per, 4)
-    n_seg = ctrl.shape[0] - 3
-    windows = np.stack([ctrl[i : i + n_seg] for i in range(4)], axis=1)  # (n_seg, 4, 3)
-    out = np.einsum("sk,mkd->msd", basis, windows).reshape(-1, pts.shape[1])
-    return np.vstack([out, pts[-1:]])
+    spline = UniformBSpline.from_points(pts, 0.0, slot_s, start_state)
+    n = max(2, int(np.ceil(spline.t_end_s * hz)) + 1)
+    p, _, _ = spline.sample(np.linspace(0.0, spline.t_end_s, n))
+    return np.asarray(p, dtype=float)
 
 
 def clearance_m(points: FloatArray, mission: Mission) -> FloatArray:
@@ -111,7 +110,7 @@ def check_trajectory(
     if np.max(accel) > veh.a_max_mps2 * (1 + LIMIT_TOL):
         n = int(np.argmax(accel))
         reasons.append(f"acceleration {accel[n]:.2f} m/s² > a_max {veh.a_max_mps2:g} at slot {n}")
-    curve = spline_samples(p, traj.slot_s, bspline_hz)
+    curve = spline_samples(p, traj.slot_s, bspline_hz, (p[0], v[0], a[0]))
     heights = np.concatenate([p[:, 2], curve[:, 2]])
     if np.min(heights) < veh.h_min_m - HEIGHT_TOL_M or np.max(heights) > veh.h_max_m + HEIGHT_TOL_M:
         reasons.append(
