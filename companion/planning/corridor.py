@@ -9,7 +9,9 @@ plausible* position. Construction, O(K·J) geometry plus a small sample check:
 2. Rays from the projection, uniformly spaced plus one towards every jammer: along
    each ray the critical point is the farthest point before the worst-case rate
    drops below r_th, capped by the jamming-free range sqrt(d_max² − h²) and the
-   mission box (coarse march, then bisection). Their polygon is an *inscribed*
+   mission box (a march that also visits each ray's point closest to every jammer,
+   so a weak jammer's small dead zone is never stepped over, then refinement
+   marches inside the bracket). Their polygon is an *inscribed*
    polygon of the worst-case region; reflex vertices are removed by pulling
    their neighbours in, so the polygon is convex and still inscribed.
 3. Algorithm 1's cuts: for the nearest jammer j* and every other jammer that
@@ -18,8 +20,9 @@ plausible* position. Construction, O(K·J) geometry plus a small sample check:
 4. Errata for the "other jammers" cap: instead of a cap, the interference of every
    jammer is evaluated exactly at every point considered, with that jammer at the
    point of its uncertainty disc closest to the point (the true worst case).
-   The polygon is verified on boundary and interior samples and scaled towards
-   the SN by bisection until all pass.
+   The polygon is verified on boundary and interior samples plus, per jammer, the
+   polygon's point closest to it (where that jammer is worst over the region) and
+   scaled towards the SN by bisection until all pass.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ FloatArray = NDArray[np.float64]
 
 # Base number of ray directions of the inscribed polygon (plus one per jammer).
 N_DIRECTIONS = 24
-# March steps per ray and refinement rounds (resolution cap / N_MARCH^(N_REFINE+1));
+# March steps per ray and refinement rounds (resolution about cap / N_MARCH^(N_REFINE+1));
 # bisection rounds of the final shrink.
 N_MARCH = 16
 N_REFINE = 2
@@ -133,6 +136,26 @@ def _clip(poly: FloatArray, normal: FloatArray, offset: float) -> FloatArray:
     cand = np.stack([poly, hit], axis=1).reshape(-1, 2)
     mask = np.stack([keep, cross], axis=1).reshape(-1)
     return np.asarray(cand[mask], dtype=float)
+
+
+def _closest_points(poly: FloatArray, xy: FloatArray) -> FloatArray:
+    """For each point xy (J, 2): the point of the convex polygon closest to it (itself if inside).
+
+    That is where the point's jammer interferes most over the polygon: the errata's
+    worst case of each jammer over the region.
+    """
+    if xy.shape[0] == 0:
+        return np.zeros((0, 2))
+    a = poly
+    e = np.roll(poly, -1, axis=0) - a  # (V, 2)
+    ee = np.maximum(np.einsum("vi,vi->v", e, e), 1e-18)
+    t = np.clip(np.einsum("jvi,vi->jv", xy[:, None, :] - a[None, :, :], e) / ee, 0.0, 1.0)
+    near = a[None, :, :] + t[..., None] * e[None, :, :]  # (J, V, 2)
+    gap = np.hypot(near[..., 0] - xy[:, None, 0], near[..., 1] - xy[:, None, 1])
+    best = near[np.arange(xy.shape[0]), np.argmin(gap, axis=1)]
+    cross = e[None, :, 0] * (xy[:, None, 1] - a[None, :, 1]) - e[None, :, 1] * (xy[:, None, 0] - a[None, :, 0])
+    inside = np.all(cross >= 0.0, axis=1)
+    return np.asarray(np.where(inside[:, None], xy, best), dtype=float)
 
 
 def _dedupe(poly: FloatArray, tol_m: float = 1e-6) -> FloatArray:
@@ -235,29 +258,35 @@ def find_corridor(
     u = np.column_stack([np.cos(theta), np.sin(theta)])
     cap = np.minimum(_box_exit(sn_xy, u, box), math.sqrt(d_max * d_max - h * h))
 
-    # Critical point on every ray: march in N_MARCH steps, then refine the bracket
-    # [last good, first bad] by marching inside it again (N_REFINE rounds).
+    # Critical point on every ray. Round 1 marches N_MARCH uniform steps plus, for each
+    # jammer, the point of the ray closest to it (interference peaks there, so a weak
+    # jammer's small dead zone cannot fall between two steps). Later rounds march
+    # N_MARCH steps inside the bracket (last good, first bad].
     n_dir = theta.shape[0]
-    lo = np.zeros(n_dir)
-    width = cap.copy()
-    limited = np.zeros(n_dir, dtype=bool)
     frac = np.arange(1, N_MARCH + 1, dtype=float) / N_MARCH
-    active = np.arange(n_dir)
-    for _ in range(N_REFINE + 1):
-        radii = lo[active, None] + width[active, None] * frac[None, :]
-        xy = sn_xy + radii[..., None] * u[active, None, :]
-        pts = np.concatenate([xy.reshape(-1, 2), np.full((active.size * N_MARCH, 1), h)], axis=1)
-        good = (worst_case_sinr(channel, k, pts, jam, rad) >= thr).reshape(active.size, N_MARCH)
-        bad_any = ~good.all(axis=1)
-        first_bad = np.argmax(~good, axis=1)
-        # Rays with no bad step reach the end of the bracket (the cap on the first round).
-        steps_ok = np.where(bad_any, first_bad, N_MARCH)
-        lo[active] = lo[active] + width[active] * steps_ok / N_MARCH
-        width[active] = np.where(bad_any, width[active] / N_MARCH, 0.0)
-        limited[active[bad_any]] = True
-        active = active[bad_any]
+    along = np.clip(u @ jam_dir.T, 0.0, cap[:, None]) if n_jam else np.zeros((n_dir, 0))
+    radii = np.sort(np.concatenate([cap[:, None] * frac[None, :], along], axis=1), axis=1)
+    n_steps = radii.shape[1]
+    xy = sn_xy + radii[..., None] * u[:, None, :]
+    pts = np.concatenate([xy.reshape(-1, 2), np.full((n_dir * n_steps, 1), h)], axis=1)
+    good = (worst_case_sinr(channel, k, pts, jam, rad) >= thr).reshape(n_dir, n_steps)
+    limited: NDArray[np.bool_] = np.asarray(~good.all(axis=1))
+    first_bad = np.argmax(~good, axis=1)
+    rows = np.arange(n_dir)
+    lo = np.where(first_bad > 0, radii[rows, np.maximum(first_bad - 1, 0)], 0.0)
+    lo = np.where(limited, lo, cap)
+    width = np.where(limited, radii[rows, first_bad] - lo, 0.0)
+    active = np.flatnonzero(limited)
+    for _ in range(N_REFINE):
         if active.size == 0:
             break
+        radii_a = lo[active, None] + width[active, None] * frac[None, :]
+        xy = sn_xy + radii_a[..., None] * u[active, None, :]
+        pts = np.concatenate([xy.reshape(-1, 2), np.full((active.size * N_MARCH, 1), h)], axis=1)
+        good = (worst_case_sinr(channel, k, pts, jam, rad) >= thr).reshape(active.size, N_MARCH)
+        first_bad_a = np.where(good.all(axis=1), N_MARCH - 1, np.argmax(~good, axis=1))
+        lo[active] = lo[active] + width[active] * first_bad_a / N_MARCH
+        width[active] = width[active] / N_MARCH
     if float(np.max(lo)) < MIN_RADIUS_M:
         return Unservable(k, sensor_id, f"communication region vanished at h = {h:g} m")
 
@@ -278,7 +307,7 @@ def find_corridor(
 
     # Verify on samples; scale towards the SN by bisection until every sample passes.
     def passes(pg: FloatArray) -> bool:
-        s = _samples(pg, sn_xy)
+        s = np.vstack([_samples(pg, sn_xy), _closest_points(pg, jam[:, :2])])
         p3 = np.column_stack([s, np.full(s.shape[0], h)])
         return bool(np.all(worst_case_sinr(channel, k, p3, jam, rad) >= thr))
 

@@ -214,3 +214,27 @@ def test_mismatched_jammer_arrays_are_a_usage_error() -> None:
         find_corridor(ch, 0, np.zeros((2, 3)), 30.0, box=m.box(), sensor_id="sn1")
     with pytest.raises(ValueError, match="jammer_radius_m"):
         find_corridor(ch, 0, np.zeros((1, 3)), 30.0, box=m.box(), sensor_id="sn1", jammer_radius_m=[1.0, 2.0])
+
+
+def test_weak_jammer_small_dead_zone_is_never_inside_the_corridor() -> None:
+    # A jammer 100x weaker than the SN has a dead zone only metres wide; it must not
+    # slip between the march steps along the rays.
+    m = load_mission(ROOT / "missions" / "paper-static-jamming.json")
+    ch = Channel.from_mission(m)
+    weak = dataclasses.replace(
+        ch, jammer_power_w=np.array([ch.sensor_power_w[0] / 100.0]), jammer_height_m=np.array([30.0])
+    )
+    sn = np.array(m.sensors[0].position)
+    box = m.box()
+    for ang in np.linspace(0.0, 2.0 * math.pi, 7, endpoint=False):
+        for dist in (120.0, 260.0):
+            jam = np.array([[sn[0] + dist * math.cos(ang), sn[1] + dist * math.sin(ang), 30.0]])
+            cor = find_corridor(weak, 0, jam, 30.0, box=box, sensor_id="sn1")
+            assert isinstance(cor, Corridor)
+            lo, hi = cor.polygon.min(axis=0), cor.polygon.max(axis=0)
+            gx, gy = np.meshgrid(np.arange(lo[0], hi[0], 1.5), np.arange(lo[1], hi[1], 1.5))
+            grid = np.column_stack([gx.ravel(), gy.ravel()])
+            inside = grid[cor.contains(grid)]
+            pts = np.column_stack([inside, np.full(inside.shape[0], 30.0)])
+            assert weak.rate_bps(pts, 0, jam).min() >= weak.min_rate_bps
+            assert not cor.contains(jam[0, :2])[0]
