@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 from companion.errors import PlanningError
 from companion.mission import Mission, load_mission, parse_mission
 from companion.planning.initial_path import min_time_s
-from companion.planning.planner import plan_mission, plan_to_json
+from companion.planning.planner import context_for, plan_mission, plan_to_json
 from companion.planning.types import PlanResult
 
 MISSION_DIR = Path(__file__).resolve().parents[2] / "missions"
@@ -79,14 +80,12 @@ def test_data_sweep_time_energy_and_dwell_grow_with_q(plans: dict[str, tuple[Mis
         tr = res.trajectory
         times.append(tr.n_slots * tr.slot_s)
         energies.append(_propulsion_j(tr.p, tr.slot_s))
-        from companion.planning.planner import context_for
-
         ctx = context_for(m, None)
         rate = ctx.channel.effective_rate_bps(tr.p[1:], 0, ctx.jammers_xyh)
         dwell.append(int(np.sum(rate > 0.0)))
-    assert all(b >= a for a, b in zip(times, times[1:], strict=False)), times
-    assert all(b >= a for a, b in zip(energies, energies[1:], strict=False)), energies
-    assert all(b >= a for a, b in zip(dwell, dwell[1:], strict=False)), dwell
+    assert all(b >= a for a, b in pairwise(times)), times
+    assert all(b >= a for a, b in pairwise(energies)), energies
+    assert all(b >= a for a, b in pairwise(dwell)), dwell
     assert dwell[-1] > dwell[1] > 0
 
 

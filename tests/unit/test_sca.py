@@ -35,7 +35,7 @@ def _first_lin(problem: ScaProblem, p: np.ndarray, kappa: np.ndarray) -> Lineari
 
 def test_rate_gradient_matches_finite_differences() -> None:
     m = load_mission(MISSIONS[0].parent / "paper-static-jamming.json")
-    problem, p, _ = _setup(m)
+    problem, _, _ = _setup(m)
     rng = np.random.default_rng(4)
     pts = np.column_stack([rng.uniform(150, 350, 20), rng.uniform(-50, 150, 20), rng.uniform(10, 80, 20)])
     jam = problem.jammers[:20]
