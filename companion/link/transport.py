@@ -166,24 +166,39 @@ class UdpTransport:
 
 
 class TcpTransport:
-    """TCP client link (a stream: frames may be split across reads)."""
+    """TCP client link (a stream: frames may be split across reads).
+
+    With ``reconnect_max_s`` set (the default for URLs), a connection the peer dropped is
+    re-established with exponential backoff (0.1 s doubling up to ``reconnect_max_s``); bytes sent
+    meanwhile are dropped and counted in ``tx_dropped``, and the peer's silence shows up as
+    :class:`LinkLost` in the connection's waits. With ``None``, the first loss ends ``recv``.
+    """
 
     framed = False
 
-    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, *, name: str) -> None:
-        self.name = name
+    def __init__(self, url: LinkUrl, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, *,
+                 reconnect_max_s: float | None) -> None:
+        self.name = str(url)
+        self._url = url
         self._reader = reader
         self._writer = writer
+        self._reconnect_max_s = reconnect_max_s
+        self._closed = False
         self.tx_dropped = 0
+        self.reconnects = 0
 
     @classmethod
-    async def open(cls, url: LinkUrl) -> TcpTransport:
+    async def open(cls, url: LinkUrl, *, reconnect_max_s: float | None = 2.0) -> TcpTransport:
         try:
             reader, writer = await asyncio.open_connection(url.host, url.port)
         except OSError as exc:
             raise LinkError(f"cannot connect {url}: {exc}") from exc
         _set_nodelay(writer)
-        return cls(reader, writer, name=str(url))
+        return cls(url, reader, writer, reconnect_max_s=reconnect_max_s)
+
+    @property
+    def connected(self) -> bool:
+        return not self._writer.is_closing()
 
     async def send(self, data: bytes) -> None:
         if self._writer.is_closing():
@@ -193,18 +208,43 @@ class TcpTransport:
         try:
             await self._writer.drain()
         except OSError as exc:
-            raise LinkLost(f"{self.name}: send failed: {exc}") from exc
+            self._writer.close()
+            if self._reconnect_max_s is None:
+                raise LinkLost(f"{self.name}: send failed: {exc}") from exc
+            self.tx_dropped += 1  # the receive side notices the loss and reconnects
 
     async def recv(self) -> bytes:
-        try:
-            data = await self._reader.read(_READ_SIZE)
-        except OSError as exc:
-            raise LinkLost(f"{self.name}: receive failed: {exc}") from exc
-        if not data:
-            raise LinkLost(f"{self.name}: connection closed by peer")
-        return data
+        while True:
+            try:
+                data = await self._reader.read(_READ_SIZE)
+                reason = "connection closed by peer"
+            except OSError as exc:
+                data, reason = b"", f"receive failed: {exc}"
+            if data:
+                return data
+            self._writer.close()
+            if self._closed:
+                raise LinkError(f"{self.name}: transport closed")
+            if self._reconnect_max_s is None:
+                raise LinkLost(f"{self.name}: {reason}")
+            await self._reconnect()
+
+    async def _reconnect(self) -> None:
+        assert self._reconnect_max_s is not None
+        delay_s = 0.1
+        while not self._closed:
+            await asyncio.sleep(delay_s)
+            try:
+                self._reader, self._writer = await asyncio.open_connection(self._url.host, self._url.port)
+            except OSError:
+                delay_s = min(2 * delay_s, self._reconnect_max_s)
+                continue
+            _set_nodelay(self._writer)
+            self.reconnects += 1
+            return
 
     def close(self) -> None:
+        self._closed = True
         self._writer.close()
 
 

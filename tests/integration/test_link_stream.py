@@ -17,6 +17,8 @@ import pytest
 from companion.errors import LinkLost
 from companion.link.connection import MavConnection
 from companion.link.dialect import uavdc as mavlink
+from companion.link.transport import TcpTransport
+from companion.link.url import parse_link_url
 
 CMD = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 
@@ -77,35 +79,84 @@ async def exercise(conn: MavConnection, peer: StreamPeer, send_split: Callable[[
     return info, ack
 
 
-async def test_tcp_client_round_trip() -> None:
-    peers: list[StreamPeer] = []
-    writers: list[asyncio.StreamWriter] = []
-    connected = asyncio.Event()
+class TcpAutopilot:
+    """A TCP server standing in for an autopilot; one StreamPeer per accepted client."""
 
-    async def on_client(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    def __init__(self) -> None:
+        self.peers: list[StreamPeer] = []
+        self.writers: list[asyncio.StreamWriter] = []
+        self._accepted = asyncio.Event()
+        self.server: asyncio.Server | None = None
+
+    async def start(self) -> int:
+        self.server = await asyncio.start_server(self._on_client, "127.0.0.1", 0)
+        return int(self.server.sockets[0].getsockname()[1])
+
+    async def _on_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         peer = StreamPeer(writer.write)
-        peers.append(peer)
-        writers.append(writer)
-        connected.set()
-        with contextlib.suppress(ConnectionError):
-            await pump(reader, peer)
+        self.peers.append(peer)
+        self.writers.append(writer)
+        self._accepted.set()
+        try:
+            with contextlib.suppress(ConnectionError):
+                await pump(reader, peer)
+        finally:
+            writer.close()
 
-    server = await asyncio.start_server(on_client, "127.0.0.1", 0)
-    port = server.sockets[0].getsockname()[1]
+    async def client(self, n: int) -> StreamPeer:
+        while len(self.peers) < n:
+            self._accepted.clear()
+            await self._accepted.wait()
+        return self.peers[n - 1]
+
+    def close(self) -> None:
+        for writer in self.writers:
+            writer.close()
+        if self.server is not None:
+            self.server.close()
+
+
+async def test_tcp_client_round_trip_and_reconnect() -> None:
+    autopilot = TcpAutopilot()
+    port = await autopilot.start()
     try:
-        async with asyncio.timeout(10), MavConnection([f"tcp:127.0.0.1:{port}"], system_id=1) as conn:
-            await connected.wait()
-            info, ack = await exercise(conn, peers[0], writers[0].write)
+        async with asyncio.timeout(10), MavConnection([f"tcp:127.0.0.1:{port}"], system_id=1,
+                                                      heartbeat_period_s=0.05) as conn:
+            first = await autopilot.client(1)
+            info, ack = await exercise(conn, first, autopilot.writers[0].write)
             counters = conn.counters
-            writers[0].close()  # the autopilot hangs up: the link reports it, waits end in LinkLost
+            autopilot.writers[0].close()  # the autopilot hangs up; the client dials again
+            second = await autopilot.client(2)
+            await second.wait_for("HEARTBEAT")
+            second.write(second.heartbeat())
+            await conn.next("HEARTBEAT", system=1, component=1, timeout_s=5)
+            again = await conn.command_long((1, 1), CMD, [0.0], timeout_s=1.0)
+            assert conn.links[0].up
+    finally:
+        autopilot.close()
+    assert info.autopilot == mavlink.MAV_AUTOPILOT_PX4 and ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert again.result == mavlink.MAV_RESULT_ACCEPTED
+    assert counters.malformed >= 1  # the noise prefix
+    assert [c.param1 for c in first.of_type("COMMAND_LONG")] == [1.0]
+    assert [c.param1 for c in second.of_type("COMMAND_LONG")] == [0.0]
+
+
+async def test_tcp_client_without_reconnect_reports_the_loss() -> None:
+    autopilot = TcpAutopilot()
+    port = await autopilot.start()
+    try:
+        transport = await TcpTransport.open(parse_link_url(f"tcp:127.0.0.1:{port}"), reconnect_max_s=None)
+        async with asyncio.timeout(10), MavConnection([transport], system_id=1) as conn:
+            peer = await autopilot.client(1)
+            await exercise(conn, peer, autopilot.writers[0].write)
+            autopilot.writers[0].close()
             with pytest.raises(LinkLost):
                 await conn.next("HEARTBEAT", system=1, timeout_s=0.3)
-            assert not conn.links[0].up and "closed by peer" in str(conn.links[0].error)
+            status = conn.links[0]
     finally:
-        server.close()
-    assert info.autopilot == mavlink.MAV_AUTOPILOT_PX4 and ack.result == mavlink.MAV_RESULT_ACCEPTED
-    assert counters.malformed >= 1  # the noise prefix
-    assert peers[0].of_type("COMMAND_LONG") and peers[0].of_type("HEARTBEAT")
+        autopilot.close()
+    assert not status.up and status.error is not None and "closed by peer" in status.error
+    assert len(autopilot.peers) == 1
 
 
 async def test_tcpin_server_round_trip() -> None:
