@@ -111,6 +111,10 @@ class MavConnection:
     ``links``: transports, parsed :class:`LinkUrl` s or URL strings (opened on entry; all are
     owned and closed on exit). ``link_timeout_s``: silence after which waits raise
     :class:`LinkLost`. ``tlog``: path of the flight tlog (every packet in and out), or None.
+    ``clock``: receive times, ``link_timeout_s`` and :meth:`last_heard_s` use its ``monotonic_s``
+    (which may run faster than real time in a sped-up simulation); tlog stamps use its ``unix_s``.
+    The ``timeout_s`` arguments of :meth:`command_long`, :meth:`next` and :meth:`wait_heartbeat`,
+    and ``heartbeat_period_s``, are event-loop seconds.
     """
 
     def __init__(self, links: Sequence[Transport | LinkUrl | str], *, system_id: int,

@@ -24,6 +24,9 @@ from companion.link.dialect import uavdc as mavlink
 __all__ = ["MessageStream", "Received", "Subscription", "Telemetry", "message_names"]
 
 DEFAULT_QUEUE_LEN = 256
+# Longest single sleep of a waiter, in event-loop seconds: the injected clock may run at another
+# rate than the loop (a sped-up simulation), so link loss is re-checked at least this often.
+_MAX_WAIT_SLICE_S = 0.25
 
 
 @dataclass(frozen=True, slots=True)
@@ -180,6 +183,7 @@ class Telemetry:
         Raises :class:`LinkLost` if the subscription's source has been silent for the link timeout
         (counted from the subscription's creation if it was never heard), or if ``timeout_s``
         passes without a matching message; raises the close error once the connection closed.
+        The link timeout is measured on the injected clock, ``timeout_s`` on the event loop's.
         """
         loop = asyncio.get_running_loop()
         give_up_at = None if timeout_s is None else loop.time() + timeout_s
@@ -196,7 +200,7 @@ class Telemetry:
                 silent = "never heard" if heard is None else f"silent for {now - heard:.1f} s"
                 raise LinkLost(f"link lost waiting for {sub.describe()}: peer {silent} "
                                f"(link timeout {self.link_timeout_s:g} s)")
-            wait_s = lost_in_s
+            wait_s = min(lost_in_s, _MAX_WAIT_SLICE_S)
             if give_up_at is not None:
                 left_s = give_up_at - loop.time()
                 if left_s <= 0:

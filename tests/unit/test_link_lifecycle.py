@@ -94,3 +94,18 @@ async def test_latest_distinguishes_sources() -> None:
     assert peers == ((1, 1), (1, 158), (1, 159))
     assert {c: rx.msg.type for c, rx in by_comp.items() if rx is not None} == {1: 1, 158: 158, 159: 159}
     assert newest is not None and newest.component == 159
+
+
+async def test_link_loss_follows_a_fast_injected_clock() -> None:
+    from companion.errors import LinkLost
+    from companion.link.clock import LinkClock
+
+    loop = asyncio.get_running_loop()
+    start = loop.time()
+    fast = LinkClock(monotonic_s=lambda: (loop.time() - start) * 100.0)  # a 100x sped-up simulation
+    ours, _ = MemoryTransport.pair()
+    async with MavConnection([ours], system_id=1, clock=fast, link_timeout_s=5.0) as conn:
+        # 5 clock-seconds are 50 ms of loop time; without re-checking, the wait would sleep 5 s
+        with pytest.raises(LinkLost, match="never heard"):
+            async with asyncio.timeout(2):
+                await anext(conn.messages("HEARTBEAT"))
