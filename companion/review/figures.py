@@ -120,7 +120,9 @@ def _top_view(plt: Any, runs: Sequence[Run]) -> Any:
 
 
 def _planned_and_corridors(ax: Any, run: Run, polygon: Any) -> None:
-    plans = [r for r in run.record.planner if isinstance(r.get("path"), list) and r["path"]]
+    # Failed replans log the start state as a one-point path; show the plans the vehicle flew.
+    plans = [r for r in run.record.planner if isinstance(r.get("path"), list) and len(r["path"]) >= 2
+             and r.get("feasible") is not False]
     if plans:
         first, last = plans[0], plans[-1]
         for rec, style, what in ((first, "--", "first plan"), (last, ":", "last plan")):
@@ -227,6 +229,8 @@ def _rate(plt: Any, runs: Sequence[Run]) -> Any:
             k += 1
     for i, r_th in enumerate(sorted(thresholds)):
         ax.axhline(r_th / 1e3, ls="--", color="skyblue", lw=2, label="r_th (minimum rate)" if i == 0 else None)
+        ax.annotate(f"r_th = {r_th / 1e3:g} kbit/s", (0.01, r_th / 1e3), xycoords=("axes fraction", "data"),
+                    textcoords="offset points", xytext=(0, 3), color="tab:cyan", fontsize=8)
     ax.set_xlabel("time since take-off [s]")
     ax.set_ylabel("instantaneous rate [kbit/s]")
     ax.set_title("Instantaneous communication rate" + ("" if thresholds else " (no mission: r_th unknown)"))
@@ -323,7 +327,7 @@ def _timing(plt: Any, runs: Sequence[Run]) -> Any:
         ax2.legend(fontsize=8)
     else:
         ax2.text(0.5, 0.5, "no SET_POSITION_TARGET_LOCAL_NED", ha="center", va="center", transform=ax2.transAxes)
-    ax2.set_xlabel("setpoint interval [ms] (clipped at p99.9)")
+    ax2.set_xlabel("setpoint interval [ms, tlog clock] (clipped at p99.9)")
     ax2.set_ylabel("intervals")
     ax2.set_title("Setpoint interval")
     for ax in (ax1, ax2):

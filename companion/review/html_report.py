@@ -62,7 +62,8 @@ def info_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
     """Informational rows of the metrics table."""
     e = summary.get("energy") or {}
     rows = [
-        ("mission time (take-off to touch-down)", _fmt(summary.get("mission_time_s"), "s")),
+        ("mission time (take-off to goal)", _fmt(summary.get("mission_time_s"), "s")),
+        ("flight time (take-off to touch-down)", _fmt(summary.get("flight_time_s"), "s")),
         ("distance flown", _fmt(summary.get("distance_m"), "m")),
         ("paper effort ∫(w1|v|²+w2|a|²+w3|j|²)dt", _fmt(e.get("paper_effort"), "", 0)),
         ("acceleration integral ∫|a|dt", _fmt(e.get("accel_integral"), "m/s")),

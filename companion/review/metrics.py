@@ -7,7 +7,10 @@ Choices, documented here because the spec leaves them open:
 
 * The flight window is take-off to touch-down: EXTENDED_SYS_STATE leaving/returning to
   ``MAV_LANDED_STATE_ON_GROUND``, or (without it) the height rising 1 m above the lowest sample.
-  ``mission_time_s`` is its length; energy is integrated over it (no hover power on the ground).
+  ``flight_time_s`` is its length; energy is integrated over it (no hover power on the ground).
+* ``mission_time_s`` is take-off to the first arrival within ``GOAL_TOLERANCE_M`` (3-D) of the
+  goal, as the paper counts it (Algorithm 5 stops at ‖p − p_N‖ ≤ ζ); the landing that follows
+  is not part of it. A flight that never reaches the goal reports its flight time instead.
 * Acceleration and jerk are differentiated from the vehicle's reported velocity resampled on a
   uniform grid (``grid_dt_s``, default 0.1 s or the telemetry period if slower): finer grids make
   jerk mostly telemetry noise.
@@ -38,6 +41,7 @@ __all__ = [
     "compute_summary",
     "energy_series",
     "flight_window",
+    "goal_arrival_s",
     "interval_stats_ms",
     "jammer_errors_m",
     "min_clearance_m",
@@ -245,6 +249,16 @@ def flight_window(record: FlightRecord) -> tuple[float, float] | None:
     return float(tr.t_s[max(first - 1, 0)]), float(tr.t_s[min(last + 1, len(air) - 1)])
 
 
+def goal_arrival_s(record: FlightRecord, after_s: float) -> float | None:
+    """First time at or after ``after_s`` the vehicle is within GOAL_TOLERANCE_M (3-D) of the goal."""
+    tr, m = record.track, record.mission
+    if tr is None or m is None:
+        return None
+    near = (np.linalg.norm(tr.p - np.asarray(m.goal, dtype=float)[None, :], axis=1) <= GOAL_TOLERANCE_M)
+    near &= tr.t_s >= after_s
+    return float(tr.t_s[int(np.argmax(near))]) if np.any(near) else None
+
+
 def _landed_at_end(record: FlightRecord) -> bool:
     if len(record.landed_state):
         return bool(record.landed_state[-1] == MAV_LANDED_STATE_ON_GROUND) and bool(
@@ -275,7 +289,18 @@ def compute_summary(source: str | Path | FlightRecord, mission: Mission | None =
     if m is not None and tr is not None:
         at_goal = math.hypot(tr.p[-1, 0] - m.goal[0], tr.p[-1, 1] - m.goal[1]) <= GOAL_TOLERANCE_M
     summary["completed"] = bool(_landed_at_end(record) and at_goal)
-    summary["mission_time_s"] = None if window is None else float(window[1] - window[0])
+    arrival = goal_arrival_s(record, window[0]) if window is not None else None
+    if window is None:
+        summary["mission_time_s"] = None
+    elif arrival is not None:
+        summary["mission_time_s"] = float(arrival - window[0])
+    else:
+        summary["mission_time_s"] = float(window[1] - window[0])
+        if m is not None:
+            notes.append("the vehicle never came within "
+                         f"{GOAL_TOLERANCE_M:g} m of the goal: mission_time_s is the whole flight time")
+    summary["flight_time_s"] = None if window is None else float(window[1] - window[0])
+    summary["goal_reached_t_s"] = arrival
 
     got = bits_collected(record.sensors)
     by_index = {s.index: s for s in record.sensors}

@@ -53,6 +53,8 @@ MAV_LANDED_STATE_ON_GROUND = 1
 # A fit of vehicle time against tlog time worse than this (a reboot, a clock jump) falls back to an offset.
 _FIT_TOLERANCE_S = 0.5
 _LIST_FIELDS = ("corridors", "path", "jammers")
+# A vehicle clock this far from the tlog's rate is worth a note (a speed-up, not clock drift).
+_CLOCK_RATIO_NOTE = 0.05
 
 
 @dataclass(frozen=True)
@@ -98,6 +100,7 @@ class FlightRecord:
     armed: NDArray[np.bool_]
     statustext: list[tuple[float, int, str]]
     bearings: int
+    clock_ratio: float  # vehicle seconds per tlog second (the speed-up of a simulation)
     warnings: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
@@ -197,7 +200,7 @@ def build_record(tlog: TlogData, *, mission: Mission | None, planner: list[dict[
     """Turn decoded tlog messages into the time series of a review."""
     warns = [*(warnings or []), *tlog.warnings]
     notes: list[str] = []
-    to_vehicle = _time_map(tlog, notes)
+    to_vehicle, clock_ratio = _time_map(tlog, notes)
     track = _track(tlog, mission, warns, notes)
     sp = tlog.get("SET_POSITION_TARGET_LOCAL_NED")
     if sp is not None:
@@ -238,7 +241,7 @@ def build_record(tlog: TlogData, *, mission: Mission | None, planner: list[dict[
         name=name, source=source, tlog=tlog, mission=mission, planner=planner, extra=extra, track=track,
         setpoint_tlog_s=sp_tlog, setpoint_t_s=to_vehicle(sp_tlog), sensors=sensors,
         landed_t_s=landed_t, landed_state=landed, armed_t_s=armed_t, armed=armed, statustext=texts,
-        bearings=0 if jb is None else len(jb), warnings=warns, notes=notes)
+        bearings=0 if jb is None else len(jb), clock_ratio=clock_ratio, warnings=warns, notes=notes)
 
 
 def _autopilot_rows(arr: NDArray[Any]) -> NDArray[Any]:
@@ -248,8 +251,8 @@ def _autopilot_rows(arr: NDArray[Any]) -> NDArray[Any]:
     return arr[key == vals[int(np.argmax(counts))]]
 
 
-def _time_map(tlog: TlogData, notes: list[str]) -> Any:
-    """tlog UNIX seconds -> vehicle seconds, fitted on the vehicle's boot-time stamps."""
+def _time_map(tlog: TlogData, notes: list[str]) -> tuple[Any, float]:
+    """tlog UNIX seconds -> vehicle seconds (fitted on the vehicle's boot-time stamps), and the slope."""
     pairs_t: list[FloatArray] = []
     pairs_v: list[FloatArray] = []
     for name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
@@ -266,13 +269,17 @@ def _time_map(tlog: TlogData, notes: list[str]) -> Any:
             b, a = np.polyfit(t - t0, v, 1)
             resid = np.abs(v - (a + b * (t - t0)))
             if float(np.median(resid)) <= _FIT_TOLERANCE_S and b > 0:
-                return lambda x: a + b * (np.asarray(x, float) - t0)
+                if abs(b - 1.0) > _CLOCK_RATIO_NOTE:
+                    notes.append(f"the vehicle clock runs {b:.2f}x the tlog clock (a simulation speed-up): "
+                                 "plots use vehicle time, setpoint intervals are in tlog time")
+                return (lambda x: a + b * (np.asarray(x, float) - t0)), float(b)
         off = float(np.median(v - t))
-        return lambda x: np.asarray(x, float) + off
+        notes.append("vehicle boot time does not follow the tlog clock (a reboot?): mapped by a median offset")
+        return (lambda x: np.asarray(x, float) + off), 1.0
     stamps = [arr["_tlog_us"] for arr in tlog.messages.values() if len(arr)]
     t_first = float(min(int(s.min()) for s in stamps)) / 1e6 if stamps else 0.0
     notes.append("no vehicle boot timestamps: time axis is seconds since the first record")
-    return lambda x: np.asarray(x, float) - t_first
+    return (lambda x: np.asarray(x, float) - t_first), 1.0
 
 
 def _sorted_unique(t: FloatArray, *cols: FloatArray) -> tuple[FloatArray, ...]:

@@ -146,7 +146,17 @@ def test_summary_matches_independent_loops(record_dir: Path, mission: Mission) -
     assert expected < 0, "the scripted path is meant to cut a safe ring"
     assert s["min_clearance_m"] == pytest.approx(expected, abs=0.05)
     # Flight window and completion.
-    assert s["mission_time_s"] == pytest.approx(f.t_landed_s - f.t_takeoff_s, abs=0.6)
+    assert s["flight_time_s"] == pytest.approx(f.t_landed_s - f.t_takeoff_s, abs=0.6)
+    goal = np.asarray(mission.goal)
+    arrival = None
+    for ti in tp:
+        p = np.array([np.interp(ti, f.t_s, f.p[:, k]) for k in range(3)])
+        if ti > f.t_takeoff_s and np.linalg.norm(p - goal) <= 5.0:
+            arrival = float(ti)
+            break
+    assert arrival is not None
+    assert s["mission_time_s"] == pytest.approx(arrival - f.t_takeoff_s, abs=0.6)
+    assert s["mission_time_s"] < s["flight_time_s"] - 10.0  # the 30 m descent at 2 m/s is not mission time
     assert s["completed"] is True
     assert s["distance_m"] == pytest.approx(float(np.sum(np.linalg.norm(np.diff(f.p, axis=0), axis=1))), rel=0.01)
     json.dumps(s, allow_nan=False)  # summary.json must be strict JSON
@@ -176,7 +186,7 @@ def test_energy_in_summary_uses_the_flight_window(record_dir: Path, mission: Mis
     speeds = np.linspace(0, 12, 121)
     p_min = min(_power_by_hand(v) for v in speeds)
     p_max = max(_power_by_hand(v) for v in speeds) + 2.0 * 9.80665 * 2.0
-    assert p_min * s["mission_time_s"] < s["energy"]["propulsion_j"] < p_max * s["mission_time_s"]
+    assert p_min * s["flight_time_s"] < s["energy"]["propulsion_j"] < p_max * s["flight_time_s"]
     assert rec.track is not None
     assert s["energy"]["accel_integral"] > 0
 
