@@ -1,0 +1,8 @@
+"""The MQTT ground link (spec §6): the companion's :class:`GroundLink` and the ground tools ``upload`` / ``watch``.
+
+Modules: ``settings`` (broker URL and credentials), ``topics``, ``payloads``
+(pure encode/decode), ``core`` (the interface the runtime implements),
+``dispatch`` (what to do with each ground message), ``client`` (the only
+aiomqtt user), ``link`` (reconnecting companion client), ``upload``, ``watch``.
+Importing this package does nothing.
+"""

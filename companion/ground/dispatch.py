@@ -1,0 +1,78 @@
+"""What the companion does with each ground message: validate, hand to the core, say why not.
+
+Pure of I/O: :meth:`Dispatcher.handle` takes one received message and returns
+the replies (a mission ack and/or events) for the link to publish. Bad input
+never changes anything in the core; it only produces a NACK or an event with the reason.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from companion.errors import MissionValidationError
+from companion.ground.client import Incoming
+from companion.ground.core import CompanionCore
+from companion.ground.payloads import MissionAck, Rejected, decode_command, decode_mission, mission_name_hint
+from companion.ground.topics import Topics
+
+__all__ = ["Dispatcher", "EventReply", "Reply"]
+
+_log = logging.getLogger("companion.ground")
+
+
+@dataclass(frozen=True, slots=True)
+class EventReply:
+    """An event for the ``events`` topic."""
+
+    kind: str
+    text: str
+
+
+Reply = MissionAck | EventReply
+
+
+class Dispatcher:
+    """Routes ``mission`` and ``command`` messages of one vehicle to its :class:`CompanionCore`."""
+
+    def __init__(self, topics: Topics, core: CompanionCore) -> None:
+        self._topics = topics
+        self._core = core
+
+    def handle(self, msg: Incoming) -> tuple[Reply, ...]:
+        if msg.topic == self._topics.mission:
+            return self._mission(msg)
+        if msg.topic == self._topics.command:
+            return self._command(msg)
+        # Only reachable if the broker delivers beyond our subscriptions; say so rather than drop silently.
+        return (EventReply("link", f"ignored a message on unexpected topic {msg.topic[:80]!r}"),)
+
+    def _mission(self, msg: Incoming) -> tuple[Reply, ...]:
+        try:
+            mission = decode_mission(msg.payload, retained=msg.retain)
+        except MissionValidationError as exc:
+            name = None if msg.retain else mission_name_hint(msg.payload)
+            return (MissionAck(accepted=False, name=name, errors=exc.errors),)
+        try:
+            refusal = self._core.offer_mission(mission)
+        except Exception as exc:
+            # A runtime bug must not take the ground link down with it; the ground learns it was not taken.
+            _log.exception("offer_mission failed")
+            refusal = f"internal error ({type(exc).__name__}: {exc})"
+        if refusal is not None:
+            return (MissionAck(accepted=False, name=mission.name, errors=(f"mission: {refusal}",)),)
+        return (MissionAck(accepted=True, name=mission.name),
+                EventReply("mission", f"mission {mission.name!r} accepted"))
+
+    def _command(self, msg: Incoming) -> tuple[Reply, ...]:
+        decoded = decode_command(msg.payload, retained=msg.retain)
+        if isinstance(decoded, Rejected):
+            return (EventReply("command", f"command rejected: {decoded.reason}"),)
+        try:
+            refusal = self._core.command(decoded)
+        except Exception as exc:
+            _log.exception("command %s failed", decoded)
+            refusal = f"internal error ({type(exc).__name__}: {exc})"
+        if refusal is not None:
+            return (EventReply("command", f"command {decoded.value} refused: {refusal}"),)
+        return (EventReply("command", f"command {decoded.value} accepted"),)

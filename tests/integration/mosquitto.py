@@ -1,0 +1,148 @@
+"""A real mosquitto broker for the ground-link tests, on a free loopback port with a generated config.
+
+Import the fixtures into a test module (``from mosquitto import broker``); the
+broker can be stopped and restarted on the same port mid-test. Persistence is on,
+so retained messages and persistent sessions survive a restart, as in production.
+"""
+
+from __future__ import annotations
+
+import getpass
+import os
+import shutil
+import socket
+import subprocess
+import time
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+
+import pytest
+
+__all__ = ["ACL_FILE", "Broker", "auth_broker", "broker", "find_mosquitto"]
+
+ROOT = Path(__file__).resolve().parents[2]
+ACL_FILE = ROOT / "deploy" / "mosquitto" / "acl"
+_START_TIMEOUT_S = 10.0
+
+
+def find_mosquitto() -> str:
+    exe = shutil.which("mosquitto") or ("/usr/sbin/mosquitto" if os.access("/usr/sbin/mosquitto", os.X_OK) else None)
+    if exe is None:
+        raise RuntimeError("mosquitto is not installed (scripts/test.sh installs it: apt-get install mosquitto)")
+    return exe
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Broker:
+    """One mosquitto process; ``users`` (name → password) turns authentication on, ``acl`` adds an ACL file."""
+
+    host = "127.0.0.1"
+
+    def __init__(self, workdir: Path, *, users: Mapping[str, str] | None = None, acl: Path | None = None) -> None:
+        self.workdir = workdir
+        self.users = dict(users or {})
+        self.acl = acl
+        self.port = _free_port()
+        self.log = workdir / "mosquitto.log"
+        self._proc: subprocess.Popen[bytes] | None = None
+        (workdir / "data").mkdir(exist_ok=True)
+        if self.users:
+            self._write_passwords()
+
+    @property
+    def url(self) -> str:
+        return f"mqtt://{self.host}:{self.port}"
+
+    @property
+    def running(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
+
+    def _write_passwords(self) -> None:
+        path = self.workdir / "passwd"
+        path.write_text("")
+        tool = shutil.which("mosquitto_passwd") or "/usr/bin/mosquitto_passwd"
+        for name, password in self.users.items():
+            subprocess.run([tool, "-b", str(path), name, password], check=True, capture_output=True)
+        path.chmod(0o600)
+
+    def _config(self) -> str:
+        lines = [
+            "per_listener_settings false",
+            f"listener {self.port} {self.host}",
+            f"allow_anonymous {'false' if self.users else 'true'}",
+            "persistence true",
+            f"persistence_location {self.workdir / 'data'}/",
+            f"log_dest file {self.log}",
+            "log_type error", "log_type warning", "log_type notice", "log_type information",
+        ]
+        # As root, mosquitto would switch to user "mosquitto", which cannot read the test's files.
+        lines.append(f"user {getpass.getuser()}")
+        if self.users:
+            lines.append(f"password_file {self.workdir / 'passwd'}")
+        if self.acl is not None:
+            lines.append(f"acl_file {self.acl}")
+        return "\n".join(lines) + "\n"
+
+    def start(self) -> None:
+        if self.running:
+            raise RuntimeError("broker already running")
+        conf = self.workdir / "mosquitto.conf"
+        conf.write_text(self._config())
+        self._proc = subprocess.Popen([find_mosquitto(), "-c", str(conf)], stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.PIPE)
+        deadline = time.monotonic() + _START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if self._proc.poll() is not None:
+                err = self._proc.stderr.read().decode() if self._proc.stderr else ""
+                log = self.log.read_text() if self.log.exists() else ""
+                raise RuntimeError(f"mosquitto exited with {self._proc.returncode}: {err}{log}")
+            try:
+                with socket.create_connection((self.host, self.port), timeout=0.5):
+                    return
+            except OSError:
+                time.sleep(0.02)
+        self.stop()
+        raise RuntimeError(f"mosquitto did not listen on port {self.port} within {_START_TIMEOUT_S} s")
+
+    def stop(self) -> None:
+        proc, self._proc = self._proc, None
+        if proc is None or proc.poll() is not None:
+            return
+        proc.terminate()  # SIGTERM: mosquitto saves its persistence file and exits
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+        if proc.stderr is not None:
+            proc.stderr.close()
+
+
+@pytest.fixture
+def broker(tmp_path: Path) -> Iterator[Broker]:
+    """An anonymous broker."""
+    b = Broker(tmp_path)
+    b.start()
+    try:
+        yield b
+    finally:
+        b.stop()
+
+
+AUTH_USERS = {"ground": "ground-secret", "v1": "v1-secret", "v2": "v2-secret"}
+
+
+@pytest.fixture
+def auth_broker(tmp_path: Path) -> Iterator[Broker]:
+    """A broker with password authentication and the shipped ACL (deploy/mosquitto/acl); users in AUTH_USERS."""
+    b = Broker(tmp_path, users=AUTH_USERS, acl=ACL_FILE)
+    b.start()
+    try:
+        yield b
+    finally:
+        b.stop()
