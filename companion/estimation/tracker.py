@@ -234,11 +234,12 @@ class JammerTracker:
             c["bad_stddev"] += 1
             return False
         try:
-            xyh = np.asarray(vehicle_xyh, dtype=float)
+            vx, vy, vh = vehicle_xyh  # plain unpacking: cheap, and any (3,) sequence or array works
+            vx, vy, vh = float(vx), float(vy), float(vh)
         except (TypeError, ValueError, OverflowError):
             c["bad_vehicle"] += 1
             return False
-        if xyh.shape != (3,) or not bool(np.all(np.abs(xyh) <= MAX_COORD_M)):  # NaN fails <=
+        if not (abs(vx) <= MAX_COORD_M and abs(vy) <= MAX_COORD_M and abs(vh) <= MAX_COORD_M):  # NaN fails <=
             c["bad_vehicle"] += 1
             return False
         if not 0.0 <= b < 360.0:
@@ -250,6 +251,7 @@ class JammerTracker:
         if track.last_t is None and track.ekf is not None:
             track.ekf.set_time(t)  # a mission prior describes the jammer when its bearings start
         track.last_t = t
+        xyh = np.array([vx, vy, vh])
         bearing_rad = math.radians(b)
         sigma_rad = math.radians(max(sd, cfg.stddev_min_deg))
         el = self._optional(elevation_deg, 90.0, "bad_elevation") if cfg.use_elevation else math.nan

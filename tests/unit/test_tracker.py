@@ -1,0 +1,490 @@
+"""Jammer tracker: convergence on the paper's geometry, triangulation, outliers, hostile input, floods."""
+
+from __future__ import annotations
+
+import math
+import tracemalloc
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from companion.estimation.config import TrackerConfig
+from companion.estimation.tracker import JammerTracker, TrackerCounters, TrackStatus
+from companion.link.dialect import uavdc as mavlink
+from companion.mission import Mission, load_mission, parse_mission
+from sitl.jammers import JammerTruth
+
+MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+FloatArray = NDArray[np.float64]
+
+
+# -- a tiny bearing simulation ------------------------------------------------
+
+
+def _mission(name: str, *, drop_priors: bool = False, motion: dict[str, Any] | None = None) -> Mission:
+    m = load_mission(MISSIONS / f"{name}.json")
+    if not drop_priors and motion is None:
+        return m
+    d = m.model_dump(mode="json")
+    if drop_priors:
+        for j in d["jammers"]:
+            j["prior"] = None
+    if motion is not None:
+        d["sim"]["jammer_motion"] = motion
+    return parse_mission(d)
+
+
+def _path(waypoints: list[tuple[float, float, float]], speed_mps: float) -> Callable[[float], FloatArray]:
+    """Vehicle position (3,) through ``waypoints`` at constant speed, then hovering at the last one."""
+    pts = np.array(waypoints, dtype=float)
+    seg = np.linalg.norm(np.diff(pts[:, 0:2], axis=0), axis=1)
+    times = np.concatenate([[0.0], np.cumsum(seg) / speed_mps])
+    return lambda t: np.array([np.interp(t, times, pts[:, k]) for k in range(3)])
+
+
+def _mission_path(m: Mission, speed_mps: float) -> Callable[[float], FloatArray]:
+    """start -> each SN (at the start's height) -> goal."""
+    h = m.start[2]
+    wps = [tuple(m.start)] + [(s.position[0], s.position[1], h) for s in m.sensors] + [tuple(m.goal)]
+    return _path(wps, speed_mps)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Flight:
+    tracker: JammerTracker
+    times: FloatArray
+    errors: FloatArray  # (steps, J) horizontal error of the estimate
+    radius: FloatArray  # (steps, J) radius_m of the estimate
+    ranges: FloatArray  # (steps, J) vehicle-to-jammer horizontal distance
+    status: list[tuple[TrackStatus, ...]]
+
+    @property
+    def inside(self) -> NDArray[np.bool_]:
+        return self.errors <= self.radius
+
+
+def _fly(
+    m: Mission,
+    seed: int,
+    *,
+    duration_s: float = 60.0,
+    speed_mps: float = 10.0,
+    rate_hz: float = 5.0,
+    noise_deg: float = 2.0,
+    outlier_fraction: float = 0.0,
+    power: bool = False,
+    path: Callable[[float], FloatArray] | None = None,
+    tracker: JammerTracker | None = None,
+) -> Flight:
+    """Bearings at ``rate_hz`` with Gaussian noise, optional uniform outliers and Rician-faded power."""
+    rng = np.random.default_rng(seed)
+    truth = JammerTruth(m)
+    veh = path if path is not None else _mission_path(m, speed_mps)
+    trk = tracker if tracker is not None else JammerTracker(m)
+    n_j = len(m.jammers)
+    times = np.arange(1, round(duration_s * rate_hz) + 1) / rate_hz
+    errors = np.zeros((times.size, n_j))
+    radius = np.zeros((times.size, n_j))
+    ranges = np.zeros((times.size, n_j))
+    status = []
+    kf = 10.0 ** (m.radio.rician_k_db / 10.0)
+    for k, t in enumerate(times):
+        v = veh(float(t))
+        tru = truth.position_xy(float(t))
+        for j, jam in enumerate(m.jammers):
+            b = math.degrees(math.atan2(tru[j, 1] - v[1], tru[j, 0] - v[0])) + noise_deg * rng.standard_normal()
+            if outlier_fraction > 0 and rng.random() < outlier_fraction:
+                b = 360.0 * rng.random()
+            pw = math.nan
+            if power:
+                d = math.sqrt((tru[j, 0] - v[0]) ** 2 + (tru[j, 1] - v[1]) ** 2 + (jam.height_m - v[2]) ** 2)
+                h = math.sqrt(kf / (kf + 1.0)) + math.sqrt(0.5 / (kf + 1.0)) * complex(*rng.standard_normal(2))
+                gain = m.radio.mu0 * abs(h) ** 2 / d**m.radio.path_loss_exponent
+                pw = 10.0 * math.log10(jam.tx_power_mw * gain)
+            trk.update_bearing(float(t), j, b % 360.0, noise_deg, v, power_dbm=pw)
+        ests = trk.estimates(float(t))
+        for j, est in enumerate(ests):
+            errors[k, j] = float(np.hypot(*(est.position - tru[j])))
+            radius[k, j] = est.radius_m
+            ranges[k, j] = float(np.hypot(*(tru[j] - v[0:2])))
+        status.append(tuple(trk.status(j) for j in range(n_j)))
+    return Flight(trk, times, errors, radius, ranges, status)
+
+
+# -- convergence -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("speed_mps", [10.0, 20.0])
+def test_static_jammers_converge_from_the_prior(speed_mps: float) -> None:
+    m = _mission("paper-static-jamming")
+    for seed in (1, 2):
+        f = _fly(m, seed, speed_mps=speed_mps)
+        assert np.all(f.errors[-1] <= 10.0), f.errors[-1]
+        assert np.all(f.errors[0] > f.errors[-1])
+        assert f.tracker.counters.accepted > 0.95 * f.tracker.counters.received
+
+
+def test_covariance_shrinks_with_more_bearings() -> None:
+    m = _mission("paper-static-jamming")
+    f = _fly(m, 3)
+    # along the flight: tighter after 30 s of bearings than after 10 s, and than the prior
+    assert np.all(f.radius[149] < f.radius[49]) and np.all(f.radius[49] < f.radius[0])
+    # the same flight with more bearings per second ends tighter
+    final = [_fly(m, 3, rate_hz=rate).radius[-1] for rate in (1.0, 5.0, 25.0)]
+    assert np.all(np.diff(final, axis=0) < 0), final
+
+
+def test_dynamic_jammers_with_power_track_within_10_m_near_the_vehicle() -> None:
+    """paper-dynamic-jamming: j1 ping-pongs, j2 circles; bearings 5 Hz / 2 deg plus received power."""
+    m = _mission("paper-dynamic-jamming")
+    near, final = [], []
+    for seed in (1, 2, 3):
+        f = _fly(m, seed, power=True)
+        assert f.tracker.counters.power_fused > 0.9 * f.tracker.counters.accepted
+        near.append(f.errors[(f.ranges < 100.0) & (f.times[:, None] > 10.0)])
+        final.append(f.errors[-1])
+        assert np.all(f.inside[-1])
+    near_all = np.concatenate(near)
+    assert near_all.size > 100
+    assert float(np.median(near_all)) <= 10.0, np.median(near_all)
+    # At t = 60 s the vehicle hovers at the goal, 200-340 m from the jammers: range is weakly
+    # observable there, so the bound is looser (the radius still contains the truth, above).
+    assert float(np.max(final)) <= 60.0, final
+
+
+def test_dynamic_jammers_bearings_only_stay_bounded() -> None:
+    m = _mission("paper-dynamic-jamming")
+    for seed in (4, 5):
+        f = _fly(m, seed)
+        assert np.all(f.errors[-1] <= 250.0), f.errors[-1]
+        assert float(np.mean(f.inside)) >= 0.95
+
+
+def test_radius_contains_the_truth_in_95_percent_of_a_monte_carlo_run() -> None:
+    """Consistency: over seeds and time, both missions, with and without power, truth within radius_m."""
+    inside = []
+    for seed in range(6):
+        for name in ("paper-static-jamming", "paper-dynamic-jamming"):
+            f = _fly(_mission(name), 100 + seed, duration_s=40.0, speed_mps=12.0, power=seed % 2 == 0)
+            inside.append(f.inside.ravel())
+    frac = float(np.mean(np.concatenate(inside)))
+    assert frac >= 0.95, frac
+
+
+def test_radius_grows_with_the_prediction_horizon() -> None:
+    m = _mission("paper-dynamic-jamming")
+    f = _fly(m, 7, duration_s=20.0)
+    now = f.tracker.estimate(0, 20.0)
+    later = f.tracker.estimate(0, 20.0, horizon_s=10.0)
+    assert later.radius_m > now.radius_m
+    assert np.array_equal(later.position, now.position)  # the horizon widens, it does not move
+    ahead = f.tracker.estimate(0, 30.0)
+    assert ahead.radius_m > now.radius_m
+    assert np.allclose(ahead.position, now.position + 10.0 * now.velocity, atol=1e-6)  # constant velocity
+
+
+def test_estimates_do_not_change_the_filter() -> None:
+    m = _mission("paper-static-jamming")
+    f = _fly(m, 8, duration_s=10.0)
+    a = f.tracker.estimate(1, 10.0)
+    f.tracker.estimates(500.0, horizon_s=30.0)
+    f.tracker.estimate(1, 5.0)  # older than the filter: no retrodiction, the latest state
+    b = f.tracker.estimate(1, 10.0)
+    assert np.array_equal(a.position, b.position) and np.array_equal(a.cov, b.cov)
+    est = f.tracker.estimate(1, 10.0)
+    assert est.index == 1 and est.height_m == m.jammers[1].height_m
+    assert est.cov.shape == (4, 4) and np.allclose(est.cov, est.cov.T)
+    assert np.all(np.linalg.eigvalsh(est.cov) > -1e-9)
+
+
+def test_a_prior_does_not_age_before_the_first_bearing() -> None:
+    m = _mission("paper-dynamic-jamming")
+    trk = JammerTracker(m)
+    e0 = trk.estimate(0, 0.0)
+    e1 = trk.estimate(0, 1000.0)
+    prior = m.jammers[0].prior
+    assert prior is not None
+    assert np.allclose(e0.position, prior) and e0.radius_m == e1.radius_m
+    assert e0.radius_m == pytest.approx(3.0 * trk.config.prior_sigma_m)
+
+
+def test_bearings_across_north_are_wrapped() -> None:
+    """The vehicle flies past south of the jammers: bearings sweep through 0/360, which must not average to 180."""
+    m = _mission("paper-static-jamming")  # j1 at (300, 160), j2 at (170, 150)
+    path = _path([(0.0, -50.0, 30.0), (0.0, 300.0, 30.0), (80.0, 300.0, 30.0)], 10.0)
+    f = _fly(m, 9, path=path, duration_s=40.0)
+    assert np.all(f.errors[-1] <= 10.0), f.errors[-1]
+    assert f.tracker.counters.gated < 0.05 * f.tracker.counters.received
+
+
+# -- initialisation without a prior -------------------------------------------
+
+
+def test_no_prior_jammers_are_triangulated() -> None:
+    m = _mission("paper-static-jamming", drop_priors=True)
+    trk = JammerTracker(m)
+    assert [trk.status(j) for j in range(2)] == [TrackStatus.UNKNOWN] * 2
+    placeholder = trk.estimate(0, 0.0)
+    box = m.box()
+    corners = np.array([[x, y] for x in box.x_m for y in box.y_m])
+    assert np.all(np.hypot(*(corners - placeholder.position).T) <= placeholder.radius_m + 1e-9)
+    assert trk.known_estimates(0.0) == []
+    assert np.all(np.isnan(trk.error_m(0.0, JammerTruth(m).position_xy(0.0))))
+    for seed in (11, 12):
+        f = _fly(m, seed)
+        assert f.status[0] == (TrackStatus.UNKNOWN, TrackStatus.UNKNOWN)
+        assert f.status[-1] == (TrackStatus.TRACKING, TrackStatus.TRACKING)
+        assert f.tracker.counters.triangulated >= 2 and f.tracker.counters.buffered > 0
+        assert np.all(f.errors[-1] <= 10.0), f.errors[-1]
+        errs = f.tracker.error_m(60.0, JammerTruth(m).position_xy(60.0))
+        assert np.allclose(errs, f.errors[-1])
+        assert len(f.tracker.known_estimates(60.0)) == 2
+
+
+def test_moving_no_prior_jammers_are_triangulated() -> None:
+    m = _mission("paper-dynamic-jamming", drop_priors=True)
+    f = _fly(m, 13, power=True)
+    assert f.tracker.counters.triangulated >= 2
+    assert f.status[-1] == (TrackStatus.TRACKING, TrackStatus.TRACKING)
+    assert np.all(f.inside[-1])
+    assert np.all(f.errors[-1] <= 100.0), f.errors[-1]
+
+
+def test_a_hovering_vehicle_never_triangulates() -> None:
+    """No baseline, no fix: the jammer stays UNKNOWN and the placeholder covers the mission box."""
+    m = _mission("paper-static-jamming", drop_priors=True)
+    f = _fly(m, 14, path=_path([(0.0, 0.0, 30.0), (0.0, 0.0, 30.0)], 1.0), duration_s=30.0)
+    assert f.status[-1] == (TrackStatus.UNKNOWN, TrackStatus.UNKNOWN)
+    assert f.tracker.counters.triangulated == 0
+    assert np.all(f.inside)
+
+
+# -- outliers ------------------------------------------------------------------
+
+
+def test_outliers_are_gated_and_the_estimate_still_converges() -> None:
+    m = _mission("paper-static-jamming")
+    for seed in (15, 16):
+        f = _fly(m, seed, outlier_fraction=0.1)
+        c = f.tracker.counters
+        # ~60 of 600 bearings are uniform garbage; nearly all must be refused.
+        assert 30 <= c.gated <= 100, c
+        assert np.all(f.errors[-1] <= 10.0), f.errors[-1]
+
+
+def test_outliers_on_moving_jammers_with_power() -> None:
+    m = _mission("paper-dynamic-jamming")
+    f = _fly(m, 17, outlier_fraction=0.1, power=True)
+    assert f.tracker.counters.gated >= 30
+    near = f.errors[(f.ranges < 100.0) & (f.times[:, None] > 10.0)]
+    assert float(np.median(near)) <= 15.0
+    assert np.all(f.inside[-1])
+
+
+# -- hostile input ---------------------------------------------------------------
+
+
+def _fresh() -> tuple[Mission, JammerTracker]:
+    m = _mission("paper-static-jamming")
+    return m, JammerTracker(m)
+
+
+def test_hostile_values_never_raise_and_are_counted() -> None:
+    _, trk = _fresh()
+    v = (0.0, 0.0, 30.0)
+    bad: list[tuple[Any, Any, Any, Any, Any, str]] = [
+        (1.0, 0, math.nan, 2.0, v, "bad_bearing"),
+        (1.0, 0, math.inf, 2.0, v, "bad_bearing"),
+        (1.0, 0, -math.inf, 2.0, v, "bad_bearing"),
+        (1.0, 0, 1e30, 2.0, v, "bad_bearing"),
+        (1.0, 0, "north", 2.0, v, "bad_time"),
+        (1.0, 255, 10.0, 2.0, v, "bad_id"),
+        (1.0, 2, 10.0, 2.0, v, "bad_id"),
+        (1.0, -1, 10.0, 2.0, v, "bad_id"),
+        (1.0, True, 10.0, 2.0, v, "bad_id"),
+        (1.0, 0.5, 10.0, 2.0, v, "bad_id"),
+        (1.0, None, 10.0, 2.0, v, "bad_id"),
+        (math.nan, 0, 10.0, 2.0, v, "bad_time"),
+        (math.inf, 0, 10.0, 2.0, v, "bad_time"),
+        (-1.0, 0, 10.0, 2.0, v, "bad_time"),
+        (None, 0, 10.0, 2.0, v, "bad_time"),
+        (1.0, 0, 10.0, math.nan, v, "bad_stddev"),
+        (1.0, 0, 10.0, 0.0, v, "bad_stddev"),
+        (1.0, 0, 10.0, -2.0, v, "bad_stddev"),
+        (1.0, 0, 10.0, 500.0, v, "bad_stddev"),
+        (1.0, 0, 10.0, 2.0, (math.nan, 0.0, 30.0), "bad_vehicle"),
+        (1.0, 0, 10.0, 2.0, (math.inf, 0.0, 30.0), "bad_vehicle"),
+        (1.0, 0, 10.0, 2.0, (0.0, 0.0), "bad_vehicle"),
+        (1.0, 0, 10.0, 2.0, None, "bad_vehicle"),
+        (1.0, 0, 10.0, 2.0, "here", "bad_vehicle"),
+        (1.0, 0, 10.0, 2.0, (1e12, 0.0, 30.0), "bad_vehicle"),
+        (1.0, 0, 10.0, 2.0, [[0.0, 0.0, 30.0]], "bad_vehicle"),
+    ]
+    for t, j, b, s, veh, counter in bad:
+        before = getattr(trk.counters, counter)
+        assert trk.update_bearing(t, j, b, s, veh) is False
+        assert getattr(trk.counters, counter) == before + 1, (t, j, b, s, veh, counter)
+    c = trk.counters
+    assert c.received == len(bad) and c.rejected == len(bad) and c.accepted == 0
+    # The filter was never touched: the prior is intact.
+    assert trk.estimate(0, 1.0).radius_m == pytest.approx(3.0 * trk.config.prior_sigma_m)
+
+
+def test_bearings_outside_0_360_are_wrapped_and_counted() -> None:
+    m, trk = _fresh()
+    truth = JammerTruth(m).position_xy(0.0)
+    veh = np.array([0.0, 0.0, 30.0])
+    b = math.degrees(math.atan2(truth[0, 1], truth[0, 0]))
+    assert trk.update_bearing(1.0, 0, b + 720.0, 2.0, veh)
+    assert trk.update_bearing(2.0, 0, b - 360.0, 2.0, veh)
+    assert trk.update_bearing(3.0, 0, 360.0, 2.0, veh) is False  # = 0 deg, far off: an outlier
+    c = trk.counters
+    assert c.wrapped == 3 and c.accepted == 2 and c.gated == 1
+
+
+def test_optional_fields_garbage_is_ignored_not_fatal() -> None:
+    m, trk = _fresh()
+    truth = JammerTruth(m).position_xy(0.0)
+    b = math.degrees(math.atan2(truth[0, 1], truth[0, 0]))
+    assert trk.update_bearing(1.0, 0, b, 2.0, (0.0, 0.0, 30.0), elevation_deg=math.inf, power_dbm=1e9)
+    assert trk.update_bearing(2.0, 0, b, 2.0, (0.0, 0.0, 30.0), elevation_deg="x", power_dbm=None)
+    c = trk.counters
+    assert c.bad_elevation == 2 and c.bad_power == 2 and c.accepted == 2
+    assert trk.update_bearing(3.0, 0, b, 2.0, (0.0, 0.0, 30.0), elevation_deg=math.nan, power_dbm=math.nan)
+    assert trk.counters.bad_elevation == 2 and trk.counters.power_fused == 0
+
+
+def test_time_backwards_is_rejected() -> None:
+    m, trk = _fresh()
+    truth = JammerTruth(m).position_xy(0.0)
+    veh = np.array([0.0, 0.0, 30.0])
+    b = math.degrees(math.atan2(truth[0, 1], truth[0, 0]))
+    assert trk.update_bearing(10.0, 0, b, 2.0, veh)
+    assert trk.update_bearing(9.0, 0, b, 2.0, veh) is False
+    assert trk.update_bearing(10.0, 0, b, 2.0, veh) is False  # a duplicate
+    assert trk.update_bearing(10.2, 0, b, 2.0, veh)
+    c = trk.counters
+    assert c.time_backwards == 1 and c.rate_limited == 1 and c.accepted == 2
+    # other jammers keep their own clocks
+    assert trk.update_bearing(5.0, 1, 45.0, 2.0, veh)
+
+
+def test_one_stamp_hours_ahead_is_rejected_a_new_clock_is_adopted() -> None:
+    m, trk = _fresh()
+    truth = JammerTruth(m).position_xy(0.0)
+    veh = np.array([0.0, 0.0, 30.0])
+    b = math.degrees(math.atan2(truth[0, 1], truth[0, 0]))
+    for k in range(10):
+        assert trk.update_bearing(1.0 + 0.2 * k, 0, b, 2.0, veh)
+    good = trk.estimate(0, 2.8)
+    assert trk.update_bearing(2.9 + 3 * 3600.0, 0, b, 2.0, veh) is False  # a lone bogus stamp
+    assert trk.update_bearing(3.0, 0, b, 2.0, veh)  # the old clock carries on
+    assert trk.counters.time_jump == 1 and trk.counters.time_rebased == 0
+    n = trk.config.time_confirm_n
+    # A real jump (a long pause): after n consistent stamps the track adopts the new clock,
+    # keeps its position and forgets its velocity.
+    t_new = 3.0 + 3 * 3600.0
+    results = [trk.update_bearing(t_new + 0.2 * k, 0, b, 2.0, veh) for k in range(n + 2)]
+    assert results[: n - 1] == [False] * (n - 1) and all(results[n - 1 :])
+    c = trk.counters
+    assert c.time_rebased == 1 and c.time_jump == n
+    after = trk.estimate(0, t_new + 0.2 * (n + 1))
+    assert np.hypot(*(after.position - good.position)) < 50.0
+    assert after.cov[2, 2] <= trk.config.speed_max_mps**2 + 1e-9
+    assert after.radius_m >= 3.0 * trk.config.prior_sigma_m * 0.5
+    # and a sensor reboot (time back to 0) is adopted the same way
+    results = [trk.update_bearing(0.5 + 0.2 * k, 0, b, 2.0, veh) for k in range(n)]
+    assert results[-1] and trk.counters.time_rebased == 2 and trk.counters.time_backwards == n - 1
+
+
+def test_a_long_gap_forgets_the_velocity_in_the_estimate() -> None:
+    m = _mission("paper-dynamic-jamming")
+    f = _fly(m, 18, duration_s=20.0)
+    e = f.tracker.estimate(0, 20.0 + 10 * 3600.0)
+    assert np.all(e.velocity == 0.0)
+    assert e.radius_m >= 3.0 * f.tracker.config.prior_sigma_m - 1e-9
+    assert e.radius_m <= f.tracker.config.radius_max_m
+
+
+def test_estimate_rejects_a_non_finite_time() -> None:
+    _, trk = _fresh()
+    with pytest.raises(ValueError, match="finite"):
+        trk.estimate(0, math.nan)
+    with pytest.raises(ValueError, match="horizon"):
+        trk.estimate(0, 1.0, horizon_s=-1.0)
+
+
+def test_a_flood_at_10_khz_keeps_memory_flat() -> None:
+    m = _mission("paper-static-jamming", drop_priors=True)
+    trk = JammerTracker(m)
+    truth = JammerTruth(m).position_xy(0.0)
+    rng = np.random.default_rng(19)
+    n = 100_000
+    dt = 1e-4
+    t = np.arange(n) * dt
+    vx, vy = 10.0 * t, 2.4 * t  # flying at 10 m/s towards the SN
+    j = np.arange(n) % 2
+    b = np.degrees(np.arctan2(truth[j, 1] - vy, truth[j, 0] - vx)) + 2.0 * rng.standard_normal(n)
+    b = np.mod(b, 360.0)
+    rows = list(zip(t.tolist(), j.tolist(), b.tolist(), vx.tolist(), vy.tolist(), strict=True))
+
+    def burst(start: int, count: int) -> None:
+        for tk, jk, bk, xk, yk in rows[start : start + count]:
+            trk.update_bearing(tk, jk, bk, 2.0, (xk, yk, 30.0))
+
+    burst(0, 20_000)  # warm-up: the ring buffers fill, caches settle
+    tracemalloc.start()
+    try:
+        before = tracemalloc.take_snapshot()
+        burst(20_000, n - 20_000)
+        after = tracemalloc.take_snapshot()
+    finally:
+        tracemalloc.stop()
+    growth = sum(s.size_diff for s in after.compare_to(before, "filename") if "estimation" in str(s.traceback))
+    assert growth < 64 * 1024, growth
+    c = trk.counters
+    assert c.received == n
+    # at most one bearing per jammer per min_interval_s goes further than the cheap checks
+    assert c.rate_limited >= n - 2 * (n * dt / trk.config.min_interval_s) - 4
+    assert c.received == c.accepted + c.buffered + c.rejected
+    for track in trk._tracks:
+        assert track.ring_o.shape[0] == trk.config.tri_buffer_len
+        assert track.ring_len <= trk.config.tri_buffer_len
+
+
+# -- MAVLink and config --------------------------------------------------------------
+
+
+def test_update_from_a_jammer_bearing_message() -> None:
+    m, trk = _fresh()
+    truth = JammerTruth(m).position_xy(0.0)
+    b = math.degrees(math.atan2(truth[1, 1], truth[1, 0]))
+    msg = mavlink.MAVLink_jammer_bearing_message(1_500_000, 1, b, math.nan, 2.0, math.nan)
+    assert trk.update_message(msg, (0.0, 0.0, 30.0))
+    assert trk.counters.accepted == 1
+    assert trk.update_message(object(), (0.0, 0.0, 30.0)) is False
+    assert trk.counters.received == 2
+
+
+def test_counters_snapshot_is_frozen_and_complete() -> None:
+    _, trk = _fresh()
+    c = trk.counters
+    assert isinstance(c, TrackerCounters)
+    with pytest.raises(AttributeError):
+        c.received = 5  # type: ignore[misc]
+    trk.update_bearing(1.0, 255, 0.0, 2.0, (0, 0, 30))
+    assert c.bad_id == 0 and trk.counters.bad_id == 1
+
+
+@pytest.mark.parametrize(
+    "bad", [{"gate_nis": 0.0}, {"speed_max_mps": math.nan}, {"tri_min_inliers": 1}, {"static_prob": 1.0},
+            {"radius_min_m": 10.0, "radius_max_m": 5.0}, {"accel_psd_m2ps3": math.inf}],
+)  # fmt: skip
+def test_config_rejects_nonsense(bad: dict[str, float]) -> None:
+    with pytest.raises(ValueError, match="TrackerConfig"):
+        TrackerConfig(**bad)  # type: ignore[arg-type]
