@@ -52,6 +52,12 @@ N_BISECT = 10
 SINR_MARGIN = 1e-6
 # Regions smaller than this (metres) count as vanished.
 MIN_RADIUS_M = 0.5
+# Probe rings around every jammer (metres beyond its uncertainty radius, 12 bearings each):
+# a jammer inside the polygon may have a dead zone that no ray crosses.
+RING_RADII_M = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
+RING_BEARINGS = 12
+# A ring probe this close to the threshold (relative SINR) counts as a dead zone nearby.
+RING_MARGIN = 0.1
 
 
 def worst_case_jammers(points: FloatArray, jammers_xyh: FloatArray, radius_m: FloatArray) -> FloatArray:
@@ -156,6 +162,57 @@ def _closest_points(poly: FloatArray, xy: FloatArray) -> FloatArray:
     cross = e[None, :, 0] * (xy[:, None, 1] - a[None, :, 1]) - e[None, :, 1] * (xy[:, None, 0] - a[None, :, 0])
     inside = np.all(cross >= 0.0, axis=1)
     return np.asarray(np.where(inside[:, None], xy, best), dtype=float)
+
+
+def _rings(jam_xy: FloatArray, radius_m: FloatArray) -> tuple[FloatArray, NDArray[np.int_]]:
+    """Probe points on rings around every jammer, and the jammer each belongs to."""
+    if jam_xy.shape[0] == 0:
+        return np.zeros((0, 2)), np.zeros(0, dtype=int)
+    phi = 2.0 * math.pi * np.arange(RING_BEARINGS) / RING_BEARINGS
+    unit = np.column_stack([np.cos(phi), np.sin(phi)])
+    rr = np.asarray(RING_RADII_M)
+    off = (rr[:, None, None] * unit[None, :, :]).reshape(-1, 2)  # (R*B, 2)
+    per = off.shape[0]
+    scale = (rr[:, None] + radius_m[None, :] * (rr[:, None] > 0)).repeat(RING_BEARINGS, axis=0)  # (R*B, J)
+    unit_all = np.tile(unit, (rr.shape[0], 1))
+    pts = jam_xy[:, None, :] + (scale.T[:, :, None] * unit_all[None, :, :])
+    owner = np.repeat(np.arange(jam_xy.shape[0]), per)
+    return pts.reshape(-1, 2), owner
+
+
+def _inside(poly: FloatArray, xy: FloatArray) -> NDArray[np.bool_]:
+    """Which points lie inside the convex CCW polygon (boundary included)."""
+    if xy.shape[0] == 0 or poly.shape[0] < 3:
+        return np.zeros(xy.shape[0], dtype=bool)
+    e = np.roll(poly, -1, axis=0) - poly
+    cross = e[None, :, 0] * (xy[:, None, 1] - poly[None, :, 1]) - e[None, :, 1] * (xy[:, None, 0] - poly[None, :, 0])
+    return np.asarray(np.all(cross >= -1e-9, axis=1), dtype=bool)
+
+
+def _critical_radius(
+    channel: Channel,
+    k: int,
+    sn_xy: FloatArray,
+    u: FloatArray,
+    reach_m: float,
+    h: float,
+    jam: FloatArray,
+    rad: FloatArray,
+    thr: float,
+) -> float:
+    """Farthest radius along u (from sn_xy, up to reach_m) before the worst-case SINR first drops below thr."""
+    lo, width = 0.0, reach_m
+    frac = np.arange(1, 4 * N_MARCH + 1, dtype=float) / (4 * N_MARCH)
+    for _ in range(N_REFINE + 1):
+        r = lo + width * frac
+        pts = np.column_stack([sn_xy[0] + r * u[0], sn_xy[1] + r * u[1], np.full(r.shape[0], h)])
+        good = worst_case_sinr(channel, k, pts, jam, rad) >= thr
+        if good.all():
+            return lo + width
+        first_bad = int(np.argmax(~good))
+        lo += width * first_bad / frac.shape[0]
+        width /= frac.shape[0]
+    return lo
 
 
 def _dedupe(poly: FloatArray, tol_m: float = 1e-6) -> FloatArray:
@@ -305,9 +362,29 @@ def find_corridor(
             continue  # the jammer does not limit its own ray: it does not shape the corridor
         poly = _clip(poly, u[i], float(u[i] @ sn_xy + lo[i]))
 
+    # Dead zones no ray crossed: a jammer whose surroundings inside the polygon come
+    # close to the threshold gets Algorithm 1's cut too, at the critical point of its
+    # ray for the stricter threshold (a dead zone around a jammer is a disc-like hole
+    # whose nearest point to the SN lies on that ray).
+    ring, ring_owner = _rings(jam[:, :2], rad)
+    if ring.shape[0]:
+        in_poly = _inside(poly, ring)
+        if in_poly.any():
+            p_ring = np.column_stack([ring[in_poly], np.full(int(in_poly.sum()), h)])
+            weak = worst_case_sinr(channel, k, p_ring, jam, rad) < thr * (1.0 + RING_MARGIN)
+            for j in np.unique(ring_owner[in_poly][weak]):
+                if not towards[j]:
+                    continue  # jammer right above the SN: the SN check above already passed
+                uj = jam_dir[j] / jam_dist[j]
+                t_cut = _critical_radius(
+                    channel, k, sn_xy, uj, jam_dist[j] + rad[j], h, jam, rad, thr * (1 + RING_MARGIN)
+                )
+                poly = _clip(poly, uj, float(uj @ sn_xy + t_cut))
+        ring = ring[_inside(poly, ring)] if poly.shape[0] else ring[:0]
+
     # Verify on samples; scale towards the SN by bisection until every sample passes.
     def passes(pg: FloatArray) -> bool:
-        s = np.vstack([_samples(pg, sn_xy), _closest_points(pg, jam[:, :2])])
+        s = np.vstack([_samples(pg, sn_xy), _closest_points(pg, jam[:, :2]), ring[_inside(pg, ring)]])
         p3 = np.column_stack([s, np.full(s.shape[0], h)])
         return bool(np.all(worst_case_sinr(channel, k, p3, jam, rad) >= thr))
 

@@ -238,3 +238,36 @@ def test_weak_jammer_small_dead_zone_is_never_inside_the_corridor() -> None:
             pts = np.column_stack([inside, np.full(inside.shape[0], 30.0)])
             assert weak.rate_bps(pts, 0, jam).min() >= weak.min_rate_bps
             assert not cor.contains(jam[0, :2])[0]
+
+
+def test_random_jammer_sets_dense_grid_is_conservative() -> None:
+    m = load_mission(ROOT / "missions" / "paper-static-jamming.json")
+    base = Channel.from_mission(m)
+    rng = np.random.default_rng(2024)
+    sn = np.array(m.sensors[0].position)
+    box = m.box()
+    servable = 0
+    for _ in range(30):
+        n_jam = int(rng.integers(1, 4))
+        power = base.sensor_power_w[0] * 10.0 ** rng.uniform(-2.0, 1.0, n_jam)
+        heights = rng.uniform(0.0, 60.0, n_jam)
+        ch = dataclasses.replace(base, jammer_power_w=power, jammer_height_m=heights)
+        ang = rng.uniform(0.0, 2.0 * math.pi, n_jam)
+        dist = rng.uniform(20.0, 400.0, n_jam)
+        jam = np.column_stack([sn[0] + dist * np.cos(ang), sn[1] + dist * np.sin(ang), heights])
+        radius = rng.uniform(0.0, 20.0, n_jam)
+        h = float(rng.uniform(10.0, 60.0))
+        cor = find_corridor(ch, 0, jam, h, box=box, sensor_id="sn1", jammer_radius_m=radius)
+        if isinstance(cor, Unservable):
+            assert cor.reason
+            continue
+        servable += 1
+        lo, hi = cor.polygon.min(axis=0), cor.polygon.max(axis=0)
+        step = max(2.0, float(np.max(hi - lo)) / 150.0)
+        gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + step, step), np.arange(lo[1], hi[1] + step, step))
+        grid = np.column_stack([gx.ravel(), gy.ravel()])
+        inside = np.vstack([grid[cor.contains(grid)], cor.polygon])
+        pts = np.column_stack([inside, np.full(inside.shape[0], h)])
+        rate = ch.rate_bps(pts, 0, _worst_jammers_for(pts, jam, radius))
+        assert rate.min() >= ch.min_rate_bps
+    assert servable >= 10
