@@ -58,9 +58,10 @@ class Payloads:
     def set_bearing_hz(self, hz: float) -> None:
         self.bearing_hz = hz
 
-    def due(self, t_s: float, p_xyh: ArrayLike) -> list[Outgoing]:
+    def due(self, t_s: float, p_xyh: ArrayLike, *, time_usec: int | None = None) -> list[Outgoing]:
+        """Messages due at payload time ``t_s`` (jammer motion time); stamped ``time_usec`` (default t_s)."""
         out: list[Outgoing] = []
-        usec = int(t_s * 1e6)
+        usec = int(t_s * 1e6) if time_usec is None else time_usec
         if self.link_hz > 0 and t_s + 1e-9 >= self._next_link_t and self.radio.n_sensors:
             dt = 0.0 if self._last_link_t is None else t_s - self._last_link_t
             self._last_link_t = t_s

@@ -4,9 +4,11 @@ Connects to the autopilot at ``vehicle`` as a MAVLink client over UDP
 (``udpout:HOST:PORT`` sends heartbeats so the autopilot answers, like a GCS;
 ``udpin:``/``udp:HOST:PORT`` binds and listens), reads GLOBAL_POSITION_INT,
 and serves SENSOR_LINK (component 159) and JAMMER_BEARING (158) on its own
-endpoint to whoever sends to it. Payload time is the autopilot's boot time
+endpoint to whoever sends to it. Jammer time is the autopilot's boot time
 since the first position received, so jammers start moving when this starts
-and follow the autopilot's clock (also a sped-up SITL's).
+and follow the autopilot's clock (also a sped-up SITL's); messages are stamped
+with the autopilot's boot time. Payload messages go out as positions arrive,
+so their rates are capped by the GLOBAL_POSITION_INT rate.
 """
 
 from __future__ import annotations
@@ -101,6 +103,11 @@ class PayloadsOnly:
                 tx.close()
 
     @property
+    def first_time_boot_ms(self) -> int | None:
+        """The autopilot's time_boot_ms when payload time started (None before the first position)."""
+        return self._t0_ms
+
+    @property
     def port(self) -> int:
         assert self._serve_tx is not None
         return int(self._serve_tx.get_extra_info("sockname")[1])
@@ -123,7 +130,9 @@ class PayloadsOnly:
             self.t_s = (int(msg.time_boot_ms) - self._t0_ms) / 1000.0
             g = Geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt / 1000.0)
             self.position_xyh = self.home_frame.mission_from_geodetic(g)
-            self._send(self.payloads.due(self.t_s, self.position_xyh))
+            # Stamped with the autopilot's boot time, so the companion can line them up with its telemetry.
+            stamp = int(msg.time_boot_ms) * 1000
+            self._send(self.payloads.due(self.t_s, self.position_xyh, time_usec=stamp))
 
     def _from_client(self, data: bytes, addr: Address) -> None:
         if self._parser.parse(data).messages and addr not in self.peers and len(self.peers) < 16:

@@ -14,7 +14,7 @@ pytestmark = pytest.mark.timeout(60)
 
 
 async def test_guided_takeoff_and_position_target(start_sitl, mav_client) -> None:  # type: ignore[no-untyped-def]
-    sitl = await start_sitl(speedup=5.0, autopilot="ardupilot")
+    sitl = await start_sitl(speedup=10.0, autopilot="ardupilot")
     client = await mav_client(sitl.port)
     hb = await client.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1)
     assert hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA and hb.type == M.MAV_TYPE_QUADROTOR

@@ -17,8 +17,8 @@ N = 10_000
 
 def _hostile(rng: np.random.Generator, mav_other: mavlink.MAVLink) -> bytes:
     kind = int(rng.integers(0, 5))
-    if kind == 0:  # random bytes, sometimes starting with a MAVLink magic
-        data = bytearray(rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes())
+    if kind == 0:  # random bytes (>= 1: an empty datagram is never sent), sometimes a MAVLink magic first
+        data = bytearray(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes())
         if data and rng.random() < 0.5:
             data[0] = 0xFD if rng.random() < 0.5 else 0xFE
         return bytes(data)
@@ -53,16 +53,21 @@ async def test_garbage_is_counted_and_ignored(start_sitl, mav_client) -> None:  
     rng = np.random.default_rng(11)
     mav_other = mavlink.MAVLink(None, srcSystem=200, srcComponent=1)
     track = []
+    base = before.get("rx_datagrams", 0)
     for i in range(N):
         client.send_raw(_hostile(rng, mav_other))
-        if i % 100 == 99:
-            await asyncio.sleep(0.003)
+        if i % 50 == 49:
+            # Flow control: let the SITL drain its socket so the kernel drops nothing.
+            for _ in range(400):
+                if sitl.counters.get("rx_datagrams", 0) - base >= i + 1:
+                    break
+                await asyncio.sleep(0.001)
             track.append(sitl.truth.position_ned)
     await sitl.sleep(2.0)
 
     c = sitl.counters
     received = c.get("rx_datagrams", 0) - before.get("rx_datagrams", 0)
-    assert received >= 0.99 * N
+    assert received >= N  # (plus our own heartbeats/commands, none in this window)
     rejected = sum(c.get(k, 0) - before.get(k, 0) for k in ("rx_bad", "rx_truncated", "rx_other_system"))
     assert rejected >= 0.95 * received
     assert c.get("rx_other_system", 0) - before.get("rx_other_system", 0) > N // 10
