@@ -248,8 +248,8 @@ def build_initial_path(
         t4 = max(t4 - INSIDE_MARGIN_M / out_len, 0.0) if out_len > 1e-9 else 0.0
         p4 = np.array([*(p3[:2] + t4 * (nxt[:2] - p3[:2])), h])
         length = float(np.linalg.norm(p3 - p2) + np.linalg.norm(p4 - p3))
+        needed[k] = n_dwell  # slots at r_th that deliver the bits
         n_dwell = max(n_dwell, math.ceil(length / (v_max * slot) - 1e-9), 1)
-        needed[k] = n_dwell
         v_dwell = length / (n_dwell * slot)
         add(leg_positions(cur, p2, slot, v_max, a_max, v0=v_start, v1=v_dwell), -1)
         if len(owner) > 1:
