@@ -132,20 +132,27 @@ def _planned_and_corridors(ax: Any, run: Run, polygon: Any) -> None:
                         label=f"{what} (t={float(rec['t_s']):.0f} s)")
             if first is last:
                 break
-    with_corr = [r for r in run.record.planner if r.get("corridors")]
+    with_corr = [r for r in run.record.planner if any(_polygon(c) is not None for c in r.get("corridors") or [])]
     if with_corr:
         picks = sorted({int(np.rint(i)) for i in np.linspace(0, len(with_corr) - 1,
                                                             min(_MAX_CORRIDOR_SNAPSHOTS, len(with_corr)))})
         greens = ["#1b7837", "#5aae61", "#a6dba0", "#00441b"]
         for n, i in enumerate(picks):
             rec = with_corr[i]
-            for c_i, corr in enumerate(rec["corridors"]):
-                poly = corr.get("polygon") if isinstance(corr, dict) else corr
-                xy = _array(poly, 2)
-                if xy is None or len(xy) < 3:
-                    continue
+            first_poly = True
+            for corr in rec["corridors"]:
+                xy = _polygon(corr)
+                if xy is None:
+                    continue  # an unservable sensor has no corridor at this replan
                 ax.add_patch(polygon(xy[:, ::-1], closed=True, fill=False, lw=1.4, ec=greens[n % len(greens)],
-                                     label=f"corridor t={float(rec['t_s']):.0f} s" if c_i == 0 else None))
+                                     label=f"corridor t={float(rec['t_s']):.0f} s" if first_poly else None))
+                first_poly = False
+
+
+def _polygon(corr: Any) -> FloatArray | None:
+    """Vertices (V, 2) of a logged corridor (``{"polygon": [[x, y], ...]}`` or a bare list), None if none."""
+    xy = _array(corr.get("polygon") if isinstance(corr, dict) else corr, 2)
+    return xy if xy is not None and len(xy) >= 3 else None
 
 
 def _array(value: Any, width: int) -> FloatArray | None:
@@ -159,9 +166,21 @@ def _array(value: Any, width: int) -> FloatArray | None:
 
 
 def _jammers(ax: Any, run: Run) -> None:
+    """True tracks over the flight (mission sim) and the planner's estimates; the truth is marked
+    (x) at the time of the last estimate, so the gap drawn is the ``jammer_error_m`` reported."""
     mission = run.mission
     colors = ["tab:red", "tab:orange", "tab:pink", "tab:brown", "tab:olive"]
     ids = [j.id for j in mission.jammers] if mission is not None else []
+    est: dict[str, list[tuple[float, float, float]]] = {}
+    for rec in run.record.planner:
+        for e in rec.get("jammers") or []:
+            if not isinstance(e, dict):
+                continue
+            pos = e.get("position")
+            ident = e.get("id")
+            key = ids[ident] if isinstance(ident, int) and 0 <= ident < len(ids) else str(ident)
+            if isinstance(pos, list | tuple) and len(pos) >= 2:
+                est.setdefault(key, []).append((float(rec["t_s"]), float(pos[0]), float(pos[1])))
     if mission is not None and mission.sim is not None and mission.jammers:
         from companion.motion import jammers_xy
 
@@ -173,24 +192,17 @@ def _jammers(ax: Any, run: Run) -> None:
         for j, jid in enumerate(ids):
             col = colors[j % len(colors)]
             ax.plot(xy[:, j, 1], xy[:, j, 0], "-", color=col, lw=1.2, alpha=0.9, zorder=4, label=f"{jid} true track")
-            ax.plot(xy[-1, j, 1], xy[-1, j, 0], "x", color=col, ms=10, mew=2.5)
-    est: dict[str, list[tuple[float, float]]] = {}
-    for rec in run.record.planner:
-        for e in rec.get("jammers") or []:
-            if not isinstance(e, dict):
-                continue
-            pos = e.get("position")
-            ident = e.get("id")
-            key = ids[ident] if isinstance(ident, int) and 0 <= ident < len(ids) else str(ident)
-            if isinstance(pos, list | tuple) and len(pos) >= 2:
-                est.setdefault(key, []).append((float(pos[0]), float(pos[1])))
+            t_mark = est[jid][-1][0] if jid in est else t_b
+            truth = jammers_xy(mission, t_mark)[j]
+            ax.plot(truth[1], truth[0], "x", color=col, ms=10, mew=2.5, zorder=5,
+                    label=f"{jid} true at t={t_mark:.0f} s")
     for n, (key, pts) in enumerate(est.items()):
         j = ids.index(key) if key in ids else n
         col = colors[j % len(colors)]
-        a = np.array(pts)
-        shown = a[:: max(1, len(a) // _MAX_ESTIMATES_SHOWN)]  # an hour of 1 Hz replans would hide the truth
-        ax.plot(shown[:, 1], shown[:, 0], ".", color=col, ms=4, alpha=0.5, label=f"{key} estimates")
-        ax.plot(a[-1, 1], a[-1, 0], "P", color=col, ms=10, mec="k", label=f"{key} last estimate")
+        arr = np.array(pts)
+        shown = arr[:: max(1, len(arr) // _MAX_ESTIMATES_SHOWN)]  # an hour of 1 Hz replans would hide the truth
+        ax.plot(shown[:, 2], shown[:, 1], ".", color=col, ms=4, alpha=0.5, label=f"{key} estimates")
+        ax.plot(arr[-1, 2], arr[-1, 1], "P", color=col, ms=10, mec="k", label=f"{key} last estimate")
 
 
 def _data_remaining(plt: Any, runs: Sequence[Run]) -> Any:
