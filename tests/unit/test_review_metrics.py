@@ -219,3 +219,17 @@ def test_vectorised_geodetic_agrees_with_local_frame() -> None:
     got = mission_from_geodetic(home, np.array([g.lat_deg for g in geo]), np.array([g.lon_deg for g in geo]),
                                 np.array([g.alt_m for g in geo]))
     np.testing.assert_allclose(got, pts, atol=1e-3)
+
+
+def test_simulation_speedup_maps_tlog_time_to_vehicle_time(tmp_path: Path, mission: Mission) -> None:
+    f = scripted_flight(mission, CLOSE_PATH, speed_mps=12.0)
+    flight_tlog(mission, f, pos_hz=POS_HZ, setpoint_hz=50.0, time_scale=5.0).write(tmp_path / "flight.tlog")
+    (tmp_path / "mission.json").write_text(MISSION_PATH.read_text())
+    rec = load_record(tmp_path)
+    assert rec.clock_ratio == pytest.approx(5.0, rel=1e-3)
+    assert any("5.00x" in n for n in rec.notes)
+    # Setpoints are timed on the tlog (wall) clock, the flight on the vehicle's.
+    s = compute_summary(rec)
+    assert s["setpoint_interval_ms"]["p50"] == pytest.approx(20.0 / 5.0, abs=0.01)
+    assert s["flight_time_s"] == pytest.approx(f.t_landed_s - f.t_takeoff_s, abs=0.6)
+    np.testing.assert_allclose(rec.setpoint_t_s[[0, -1]], [f.t_s[0], f.t_s[-1] - 0.02], atol=0.01)
