@@ -147,6 +147,8 @@ class SimCore:
         self._streams: dict[int, _Stream] = {}
         self._make_streams(heartbeat_period_s)
         self._pending: list[Outgoing] = []
+        # Unix time at boot, for SYSTEM_TIME; the server sets it from its clock.
+        self.unix_epoch_s = 1.7e9
 
     # -- frames ------------------------------------------------------------------
 
@@ -412,9 +414,7 @@ class SimCore:
         ]
 
     def _system_time(self) -> list[mavlink.MAVLink_message]:
-        return [mavlink.MAVLink_system_time_message(int(self.unix_epoch_s * 1e6), self._time_boot_ms())]
-
-    unix_epoch_s: float = 1.7e9
+        return [mavlink.MAVLink_system_time_message(int((self.unix_epoch_s + self.t_s) * 1e6), self._time_boot_ms())]
 
     def _gps_raw_int(self) -> list[mavlink.MAVLink_message]:
         ned = self.reported_ned()

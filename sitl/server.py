@@ -101,11 +101,11 @@ class Sitl:
             raise RuntimeError("a Sitl can be started once")
         self._entered = True
         loop = asyncio.get_running_loop()
-        self.core.unix_epoch_s = self.clock.unix_epoch_s()
         transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self), local_addr=self.listen)
         self._transport = transport
         if self._own_clock:
             self.clock = RealClock(speedup=self.speedup)  # t = 0 at boot, not at construction
+        self.core.unix_epoch_s = self.clock.unix_epoch_s() - self.clock.now_s()
         self._task = asyncio.create_task(self._run(), name="sitl-loop")
         return self
 
@@ -146,16 +146,26 @@ class Sitl:
         """Force the health (None: back to normal)."""
         self.core.ap.healthy_override = healthy
 
+    def _check_alive(self) -> None:
+        """Raise the loop's error instead of waiting forever on a simulation that stopped."""
+        if self._task is None:
+            raise RuntimeError("the SITL is not running (use it as an async context manager)")
+        if self._task.done():
+            exc = None if self._task.cancelled() else self._task.exception()
+            raise RuntimeError("the SITL loop has stopped") from exc
+
     async def sleep(self, sim_seconds: float) -> None:
         """Wait until the simulation has advanced by ``sim_seconds``."""
         target = self.core.t_s + sim_seconds
-        while self.core.t_s < target - 1e-9:  # noqa: ASYNC110 - the loop task advances time; polling is the simplest
+        while self.core.t_s < target - 1e-9:
+            self._check_alive()  # noqa: ASYNC110 - the loop task advances time; polling is the simplest
             await asyncio.sleep(min(0.01, max(0.0005, (target - self.core.t_s) / self.speedup)))
 
     async def wait_for(self, pred: Callable[[Truth], bool], timeout_sim_s: float) -> Truth:
         """Wait until ``pred(truth)`` holds; raises TimeoutError after ``timeout_sim_s`` simulated seconds."""
         end = self.core.t_s + timeout_sim_s
         while True:
+            self._check_alive()
             tr = self.truth
             if pred(tr):
                 return tr

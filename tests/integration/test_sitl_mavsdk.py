@@ -9,13 +9,13 @@ import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from sitl.server import Sitl
 
 pytestmark = pytest.mark.timeout(120)
 
-SPEEDUP = 4.0  # MAVSDK streams offboard setpoints at 20 Hz wall: 5 Hz simulated, above PX4's 2 Hz minimum
+SPEEDUP = 5.0  # MAVSDK streams offboard setpoints at 20 Hz wall: 4 Hz simulated, above PX4's 2 Hz minimum
 
 
 async def test_mavsdk_takeoff_offboard_hold_land(start_sitl) -> None:  # type: ignore[no-untyped-def]
@@ -50,6 +50,13 @@ async def test_mavsdk_takeoff_offboard_hold_land(start_sitl) -> None:  # type: i
         await sitl.sleep(1.5 * SPEEDUP)  # > 1 s of setpoints before OFFBOARD
         await offboard.start()
         assert sitl.truth.mode == "OFFBOARD"
+
+        async def mode_is(mode: FlightMode) -> None:
+            async for m in telemetry.subscribe_flight_mode():
+                if m == mode:
+                    return
+
+        await asyncio.wait_for(mode_is(FlightMode.OFFBOARD), 5.0)
         await offboard.set_position_ned(PositionNedYaw(30.0, 40.0, -20.0, 0.0))
         await sitl.wait_for(lambda t: math.dist(t.position_ned, (30.0, 40.0, -20.0)) < 1.0, 40.0)
         # Holds it: stays within 1 m for a while.
@@ -60,7 +67,8 @@ async def test_mavsdk_takeoff_offboard_hold_land(start_sitl) -> None:  # type: i
         assert math.hypot(pos.position.north_m - 30.0, pos.position.east_m - 40.0) < 1.0
 
         await offboard.stop()
-        assert sitl.truth.mode != "OFFBOARD"
+        assert sitl.truth.mode == "HOLD"
+        await asyncio.wait_for(mode_is(FlightMode.HOLD), 5.0)
         await action.land()
         tr = await sitl.wait_for(lambda t: not t.armed, 60.0)
         assert tr.position_ned[2] == pytest.approx(0.0, abs=0.05)

@@ -261,3 +261,29 @@ def test_px4_custom_mode_word() -> None:
     hb = [o for o in d.out if o.msg.get_type() == "HEARTBEAT" and o.component == 1][-1].msg
     assert hb.custom_mode == PX4_AUTO_LOITER and hb.autopilot == M.MAV_AUTOPILOT_PX4
     assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_global_int_position_target_in_offboard() -> None:
+    d = Driver()
+    d.takeoff_px4()
+    target_ned = np.array([25.0, -15.0, -22.0])
+    g = d.core.vehicle_frame.geodetic_from_ned(target_ned)
+    rel_alt = 22.0
+
+    def send(t: float) -> None:
+        d.send(M.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
+            round(g.lat_deg * 1e7), round(g.lon_deg * 1e7), rel_alt, 0, 0, 0, 0, 0, 0, 0, 0))
+
+    d.run(1.2, every=send, hz=10.0)
+    assert d.set_mode_px4(6) == M.MAV_RESULT_ACCEPTED
+    d.run(15.0, every=send, hz=10.0)
+    assert np.linalg.norm(d.ap.body.position_ned - target_ned) < 0.3
+
+
+def test_setpoints_in_unsupported_frames_are_counted_not_used() -> None:
+    d = Driver()
+    d.send(M.MAVLink_set_position_target_local_ned_message(0, 1, 1, M.MAV_FRAME_BODY_NED, 0, 1, 2, 3,
+                                                           0, 0, 0, 0, 0, 0, 0, 0))
+    assert d.core.counters["unsupported_frames"] == 1
+    assert d.ap.offboard_stream_ok(d.core.t_s) is False
