@@ -17,9 +17,10 @@ class TrackerConfig:
 
     Motion model (nearly-constant velocity, white acceleration):
 
-    * ``accel_psd_m2ps3`` -- power spectral density q of the white acceleration.
-      1.0 m²/s³ lets the velocity wander by ~1 m/s per √s, enough for a jammer
-      turning on a 30 m circle at 4 m/s (0.6 m/s²) or reversing at 5 m/s.
+    * ``accel_psd_m2ps3`` -- power spectral density q of the white acceleration
+      (velocity wanders by √q m/s per √s). 2.0 m²/s³ ≈ a² τ for a 10 m/s jammer turning
+      on a 50 m radius (a = 2 m/s²) over τ ≈ 0.5 s; it keeps the lag on the paper's
+      circling jammer (30 m at 4.2 m/s) below the bearing noise.
     * ``speed_max_mps`` -- fastest plausible jammer; the velocity estimate is
       projected back inside it and it sizes the velocity prior.
     * ``static_prob`` / ``log_odds_max`` / ``static_walk_m2ps`` -- the prior probability
@@ -74,7 +75,7 @@ class TrackerConfig:
       position covariance, at least ``radius_min_m``, at most ``radius_max_m``.
     """
 
-    accel_psd_m2ps3: float = 1.0
+    accel_psd_m2ps3: float = 2.0
     speed_max_mps: float = 10.0
     static_prob: float = 0.5
     log_odds_max: float = 7.0

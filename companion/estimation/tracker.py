@@ -74,7 +74,7 @@ class TrackerCounters:
     bad_id: int = 0
     bad_time: int = 0  # NaN, inf or negative time stamp
     bad_bearing: int = 0  # NaN, inf or absurdly large
-    bad_stddev: int = 0  # NaN, inf, <= 0 or above stddev_max_deg
+    bad_stddev: int = 0  # NaN, inf, < 0 or above stddev_max_deg (0 is raised to stddev_min_deg)
     bad_vehicle: int = 0  # vehicle position not 3 finite numbers within the mission range
     time_backwards: int = 0
     time_jump: int = 0  # ahead by more than max_predict_s, not (yet) confirmed
@@ -230,7 +230,7 @@ class JammerTracker:
         if not (math.isfinite(b) and abs(b) <= cfg.bearing_abs_max_deg):
             c["bad_bearing"] += 1
             return False
-        if not (math.isfinite(sd) and 0.0 < sd <= cfg.stddev_max_deg):
+        if not (math.isfinite(sd) and 0.0 <= sd <= cfg.stddev_max_deg):  # 0 (a perfect sensor) gets the floor
             c["bad_stddev"] += 1
             return False
         try:

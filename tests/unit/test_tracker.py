@@ -157,12 +157,18 @@ def test_dynamic_jammers_with_power_track_within_10_m_near_the_vehicle() -> None
     assert float(np.max(final)) <= 60.0, final
 
 
-def test_dynamic_jammers_bearings_only_stay_bounded() -> None:
+def test_dynamic_jammers_bearings_only_are_tracked_near_the_vehicle() -> None:
+    """Bearings only: good while the vehicle passes; once it hovers far away, range is unobservable
+    for a manoeuvring jammer, and only the radius (which grows) still bounds the error."""
     m = _mission("paper-dynamic-jamming")
-    for seed in (4, 5):
+    near, inside = [], []
+    for seed in (4, 5, 6, 7):
         f = _fly(m, seed)
-        assert np.all(f.errors[-1] <= 250.0), f.errors[-1]
-        assert float(np.mean(f.inside)) >= 0.95
+        near.append(f.errors[(f.ranges < 100.0) & (f.times[:, None] > 10.0)])
+        inside.append(f.inside.ravel())
+        assert np.all(f.inside[-1]), (f.errors[-1], f.radius[-1])
+    assert float(np.mean(np.concatenate(inside))) >= 0.95
+    assert float(np.median(np.concatenate(near))) <= 15.0
 
 
 def test_radius_contains_the_truth_in_95_percent_of_a_monte_carlo_run() -> None:
@@ -314,7 +320,6 @@ def test_hostile_values_never_raise_and_are_counted() -> None:
         (-1.0, 0, 10.0, 2.0, v, "bad_time"),
         (None, 0, 10.0, 2.0, v, "bad_time"),
         (1.0, 0, 10.0, math.nan, v, "bad_stddev"),
-        (1.0, 0, 10.0, 0.0, v, "bad_stddev"),
         (1.0, 0, 10.0, -2.0, v, "bad_stddev"),
         (1.0, 0, 10.0, 500.0, v, "bad_stddev"),
         (1.0, 0, 10.0, 2.0, (math.nan, 0.0, 30.0), "bad_vehicle"),
@@ -488,3 +493,41 @@ def test_counters_snapshot_is_frozen_and_complete() -> None:
 def test_config_rejects_nonsense(bad: dict[str, float]) -> None:
     with pytest.raises(ValueError, match="TrackerConfig"):
         TrackerConfig(**bad)  # type: ignore[arg-type]
+
+
+# -- the SITL's own sensor model --------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["paper-static-jamming", "paper-dynamic-jamming"])
+def test_bearings_from_the_sitl_sensor_converge_within_10_m(name: str) -> None:
+    """The SITL's payload (2 deg bearings; exact elevation and power): conventions agree, error <= 10 m at 60 s."""
+    from companion.planning.channel import Channel
+    from sitl.bearing import BearingSensor
+
+    m = _mission(name)
+    truth = JammerTruth(m)
+    path = _mission_path(m, 10.0)
+    for seed in (21, 22):
+        sensor = BearingSensor(Channel.from_mission(m), 2.0, np.random.default_rng(seed))
+        trk = JammerTracker(m)
+        for k in range(1, 301):
+            t = k / 5.0
+            v = path(t)
+            for s in sensor.measure(v, truth.position_xyh(t)):
+                trk.update_bearing(t, s.jammer_id, s.bearing_deg, s.stddev_deg, v,
+                                   elevation_deg=s.elevation_deg, power_dbm=s.power_dbm)  # fmt: skip
+        c = trk.counters
+        assert c.received == 600 and c.accepted >= 590  # a 3-sigma gate refuses ~0.3 % of good bearings
+        assert c.power_fused == c.elevation_fused == c.accepted
+        err = trk.error_m(60.0, truth.position_xy(60.0))
+        assert np.all(err <= 10.0), err
+
+
+def test_a_vehicle_on_top_of_the_estimate_is_degenerate_not_fatal() -> None:
+    m, trk = _fresh()
+    prior = m.jammers[0].prior
+    assert prior is not None
+    assert trk.update_bearing(1.0, 0, 90.0, 2.0, (prior[0], prior[1], 30.0)) is False
+    assert trk.counters.degenerate == 1
+    assert trk.update_bearing(2.0, 0, 90.0, 0.0, (prior[0] - 50.0, prior[1] - 50.0, 30.0)) in (True, False)
+    assert trk.counters.bad_stddev == 0  # a reported sigma of 0 is raised to the floor, not refused
