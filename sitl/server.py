@@ -158,7 +158,7 @@ class Sitl:
         """Wait until the simulation has advanced by ``sim_seconds``."""
         target = self.core.t_s + sim_seconds
         while self.core.t_s < target - 1e-9:
-            self._check_alive()  # noqa: ASYNC110 - the loop task advances time; polling is the simplest
+            self._check_alive()
             await asyncio.sleep(min(0.01, max(0.0005, (target - self.core.t_s) / self.speedup)))
 
     async def wait_for(self, pred: Callable[[Truth], bool], timeout_sim_s: float) -> Truth:
