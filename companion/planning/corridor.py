@@ -283,7 +283,10 @@ def find_corridor(
     point of the returned polygon meets the rate (11) >= r_th in that worst case.
     """
     h = float(height_m)
-    jam = np.asarray(jammers_xyh, dtype=float).reshape(-1, 3)
+    jam = np.asarray(jammers_xyh, dtype=float)
+    if jam.size and (jam.ndim != 2 or jam.shape[1] != 3):
+        raise ValueError(f"jammers_xyh must be (J, 3) x, y, h; got shape {jam.shape}")
+    jam = jam.reshape(-1, 3)
     n_jam = jam.shape[0]
     rad = np.zeros(n_jam) if jammer_radius_m is None else np.asarray(jammer_radius_m, dtype=float).reshape(-1)
     if rad.shape[0] != n_jam:
@@ -366,7 +369,12 @@ def find_corridor(
     # close to the threshold gets Algorithm 1's cut too, at the critical point of its
     # ray for the stricter threshold (a dead zone around a jammer is a disc-like hole
     # whose nearest point to the SN lies on that ray).
-    ring, ring_owner = _rings(jam[:, :2], rad)
+    # Only jammers whose outermost ring can reach the polygon's bounding box are probed.
+    reach = max(RING_RADII_M) + rad
+    lo_xy, hi_xy = poly.min(axis=0), poly.max(axis=0)
+    near = np.all((jam[:, :2] >= lo_xy - reach[:, None]) & (jam[:, :2] <= hi_xy + reach[:, None]), axis=1)
+    ring, ring_owner = _rings(jam[near, :2], rad[near])
+    ring_owner = np.flatnonzero(near)[ring_owner]
     if ring.shape[0]:
         in_poly = _inside(poly, ring)
         if in_poly.any():

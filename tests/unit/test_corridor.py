@@ -212,6 +212,8 @@ def test_mismatched_jammer_arrays_are_a_usage_error() -> None:
     m, ch = _one_jammer_mission()
     with pytest.raises(ValueError, match="jammer"):
         find_corridor(ch, 0, np.zeros((2, 3)), 30.0, box=m.box(), sensor_id="sn1")
+    with pytest.raises(ValueError, match=r"\(J, 3\)"):
+        find_corridor(ch, 0, np.zeros((1, 2)), 30.0, box=m.box(), sensor_id="sn1")
     with pytest.raises(ValueError, match="jammer_radius_m"):
         find_corridor(ch, 0, np.zeros((1, 3)), 30.0, box=m.box(), sensor_id="sn1", jammer_radius_m=[1.0, 2.0])
 
