@@ -241,8 +241,9 @@ def _first_clear(
 def correct_path(points: ArrayLike, mission: Mission, step_m: float = 1.0) -> FloatArray:
     """Algorithm 3 (errata: one pass per sweep): push path points sideways until every segment clears.
 
-    Forward sweep: for each segment (i-1, i) that violates (44), move point i along the
-    perpendicular of the segment by steps of ``step_m``. Backward sweep: the same for
+    Forward sweep: for each segment (i-1, i) that violates (44), move point i sideways
+    (perpendicular to the original path's local direction, see :func:`_push`) by steps
+    of ``step_m`` until the segment clears. Backward sweep: the same for
     segments (i, i+1), moving point i, so the segment into the fixed goal is fixed
     too. Sweeps repeat (at most MAX_ROUNDS) until nothing moves. The first point (the
     current state) and the last point (the goal) never move. Heights are unchanged.
