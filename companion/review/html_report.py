@@ -74,6 +74,8 @@ def info_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
                              ("setpoint_interval_ms", "setpoint interval", ("p50", "p99", "max"))):
         st = summary.get(key)
         rows.append((label, "—" if not st else ", ".join(f"{p} {st.get(p, float('nan')):.1f} ms" for p in pcts)))
+    if summary.get("outcome") is not None:  # the companion's own account, merged from its summary
+        rows.insert(0, ("outcome (companion)", str(summary["outcome"])))
     je = summary.get("jammer_error_m")
     rows.append(("final jammer error (horizontal)",
                  "—" if not je else ", ".join(f"{k} {v:.1f} m" for k, v in je.items())))
@@ -161,9 +163,10 @@ def report_html(runs: Sequence[Run], figures: Sequence[Rendered], notes: Sequenc
     parts += _figures_html(figures)
     texts = [(r.label, t) for r in runs for t in r.record.statustext]
     if texts:
-        parts.append("<h2>Status texts</h2><table><tr><th>run</th><th>t [s]</th><th>severity</th><th>text</th></tr>")
+        parts.append("<h2>Status texts</h2><table><tr><th>run</th><th>vehicle time [s]</th><th>severity</th>"
+                     "<th>text</th></tr>")
         for label, (t, sev, text) in texts[:200]:
-            parts.append(f"<tr><td>{_esc(label)}</td><td>{t - 0:.1f}</td><td>{sev}</td><td>{_esc(text)}</td></tr>")
+            parts.append(f"<tr><td>{_esc(label)}</td><td>{t:.1f}</td><td>{sev}</td><td>{_esc(text)}</td></tr>")
         parts.append("</table>")
     parts.append("</body></html>\n")
     return "\n".join(parts)
