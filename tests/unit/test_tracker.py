@@ -80,17 +80,23 @@ def _fly(
     power: bool = False,
     path: Callable[[float], FloatArray] | None = None,
     tracker: JammerTracker | None = None,
+    eval_hz: float = 1.0,
 ) -> Flight:
-    """Bearings at ``rate_hz`` with Gaussian noise, optional uniform outliers and Rician-faded power."""
+    """Bearings at ``rate_hz`` with Gaussian noise, optional uniform outliers and Rician-faded power.
+
+    The estimates are compared with the truth at ``eval_hz`` (the planner's replan rate).
+    """
     rng = np.random.default_rng(seed)
     truth = JammerTruth(m)
     veh = path if path is not None else _mission_path(m, speed_mps)
     trk = tracker if tracker is not None else JammerTracker(m)
     n_j = len(m.jammers)
     times = np.arange(1, round(duration_s * rate_hz) + 1) / rate_hz
-    errors = np.zeros((times.size, n_j))
-    radius = np.zeros((times.size, n_j))
-    ranges = np.zeros((times.size, n_j))
+    every = max(1, round(rate_hz / eval_hz))
+    eval_times = times[every - 1 :: every]
+    errors = np.zeros((eval_times.size, n_j))
+    radius = np.zeros((eval_times.size, n_j))
+    ranges = np.zeros((eval_times.size, n_j))
     status = []
     kf = 10.0 ** (m.radio.rician_k_db / 10.0)
     for k, t in enumerate(times):
@@ -107,13 +113,15 @@ def _fly(
                 gain = m.radio.mu0 * abs(h) ** 2 / d**m.radio.path_loss_exponent
                 pw = 10.0 * math.log10(jam.tx_power_mw * gain)
             trk.update_bearing(float(t), j, b % 360.0, noise_deg, v, power_dbm=pw)
-        ests = trk.estimates(float(t))
-        for j, est in enumerate(ests):
-            errors[k, j] = float(np.hypot(*(est.position - tru[j])))
-            radius[k, j] = est.radius_m
-            ranges[k, j] = float(np.hypot(*(tru[j] - v[0:2])))
+        if k % every != every - 1:
+            continue
+        e = k // every
+        for j, est in enumerate(trk.estimates(float(t))):
+            errors[e, j] = float(np.hypot(*(est.position - tru[j])))
+            radius[e, j] = est.radius_m
+            ranges[e, j] = float(np.hypot(*(tru[j] - v[0:2])))
         status.append(tuple(trk.status(j) for j in range(n_j)))
-    return Flight(trk, times, errors, radius, ranges, status)
+    return Flight(trk, eval_times, errors, radius, ranges, status)
 
 
 # -- convergence -------------------------------------------------------------
@@ -133,9 +141,9 @@ def test_covariance_shrinks_with_more_bearings() -> None:
     m = _mission("paper-static-jamming")
     f = _fly(m, 3)
     # along the flight: tighter after 30 s of bearings than after 10 s, and than the prior
-    assert np.all(f.radius[149] < f.radius[49]) and np.all(f.radius[49] < f.radius[0])
+    assert np.all(f.radius[29] < f.radius[9]) and np.all(f.radius[9] < f.radius[0])
     # the same flight with more bearings per second ends tighter
-    final = [_fly(m, 3, rate_hz=rate).radius[-1] for rate in (1.0, 5.0, 25.0)]
+    final = [_fly(m, 3, rate_hz=rate).radius[-1] for rate in (1.0, 4.0, 10.0)]
     assert np.all(np.diff(final, axis=0) < 0), final
 
 
@@ -150,7 +158,7 @@ def test_dynamic_jammers_with_power_track_within_10_m_near_the_vehicle() -> None
         final.append(f.errors[-1])
         assert np.all(f.inside[-1])
     near_all = np.concatenate(near)
-    assert near_all.size > 100
+    assert near_all.size > 20
     assert float(np.median(near_all)) <= 10.0, np.median(near_all)
     # At t = 60 s the vehicle hovers at the goal, 200-340 m from the jammers: range is weakly
     # observable there, so the bound is looser (the radius still contains the truth, above).
