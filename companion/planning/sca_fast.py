@@ -27,10 +27,8 @@ __all__ = ["Backend", "FastSubproblemSolver", "QpLayout"]
 
 Backend = Literal["piqp", "osqp", "clarabel"]
 FloatArray = NDArray[np.float64]
-# Lower bound given to rows that are switched off (pruned, κ = 0, Q = 0); far beyond any
-# value a row can take in a mission (positions ~1e3 m, rates ~1e2 r_th).
-RELAXED_BOUND = 1.0e7
 IntArray = NDArray[np.int64]
+RELAXED_BOUND = 1.0e7
 
 
 @dataclass(frozen=True, slots=True)
@@ -332,8 +330,10 @@ class FastSubproblemSolver:
         rate_lb = np.concatenate([lin_in.rate_rows(problem), np.full((k_sn, n - n_act), -np.inf)], axis=1)
         hl[self.r_rate : self.r_rate + k_sn * n] = rate_lb[:, 1:].reshape(-1)
         hl[self.r_data : self.r_data + k_sn] = lb_data
-        # Relaxed rows get a loose finite bound: the rows stay in the structure, and
-        # PIQP does not warn about rows unbounded on both sides.
+        # Switched-off rows (pruned, κ = 0, Q = 0) keep their place in the structure with
+        # a bound far beyond any value they can take (positions ~1e3 m, rates ~1e2 r_th).
+        # (Rows unbounded on both sides make PIQP warn on every update; zeroing their
+        # coefficients instead was measured to hurt PIQP's accuracy.)
         hl = np.maximum(hl, -RELAXED_BOUND)
         return {
             "pdiag": pdiag,
@@ -441,6 +441,10 @@ class FastSubproblemSolver:
         a = z[lay.block(6, 3, 0, n + 1)]
         j = z[lay.block(9, 3, 0, n)]
         obj = float(0.5 * np.sum(num["pdiag"] * z * z) + num["c"] @ z + num["const"])
+        # Start and end states are fixed by equal bounds; an interior-point solution meets
+        # them to ~1e-8 only, so write the exact values back.
+        p[0], v[0], a[0] = problem.p0, problem.v0, problem.a0
+        p[n], v[n], a[n] = problem.goal, 0.0, 0.0
         return QpSolution(
             p=p.copy(),
             v=v.copy(),
