@@ -161,6 +161,13 @@ def report_html(runs: Sequence[Run], figures: Sequence[Rendered], notes: Sequenc
     _messages(parts, "Notes", [*notes, *rec_notes], "note")
     parts.append("<h2>Figures</h2>")
     parts += _figures_html(figures)
+    cmds = [(r.label, c) for r in runs for c in r.record.commands]
+    if cmds:
+        parts.append("<h2>Commands</h2><table><tr><th>run</th><th>vehicle time [s]</th><th>message</th>"
+                     "<th>command</th></tr>")
+        for label, (t, kind, text) in cmds[:200]:
+            parts.append(f"<tr><td>{_esc(label)}</td><td>{t:.1f}</td><td>{kind}</td><td>{_esc(text)}</td></tr>")
+        parts.append("</table>")
     texts = [(r.label, t) for r in runs for t in r.record.statustext]
     if texts:
         parts.append("<h2>Status texts</h2><table><tr><th>run</th><th>vehicle time [s]</th><th>severity</th>"

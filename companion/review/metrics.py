@@ -289,6 +289,8 @@ def compute_summary(source: str | Path | FlightRecord, mission: Mission | None =
     if m is not None and tr is not None:
         at_goal = math.hypot(tr.p[-1, 0] - m.goal[0], tr.p[-1, 1] - m.goal[1]) <= GOAL_TOLERANCE_M
     summary["completed"] = bool(_landed_at_end(record) and at_goal)
+    if m is None:
+        notes.append("no mission: completion cannot be judged from the log (completed = false unless told)")
     arrival = goal_arrival_s(record, window[0]) if window is not None else None
     if window is None:
         summary["mission_time_s"] = None
@@ -346,6 +348,9 @@ def _merge_extra(summary: dict[str, Any], extra: Mapping[str, Any]) -> dict[str,
             continue
         if key == "sensors" and isinstance(value, list):
             known = {str(s.get("id")): s for s in value if isinstance(s, Mapping)}
+            have = {str(s["id"]) for s in out["sensors"]}
+            # Sensors the log never mentions (no mission, no SENSOR_LINK) come from the companion as they are.
+            out["sensors"] = [*out["sensors"], *(dict(s) for i, s in known.items() if i not in have)]
             for s in out["sensors"]:
                 src = known.get(str(s["id"]))
                 if src is None:

@@ -45,7 +45,7 @@ FloatArray = NDArray[np.float64]
 REVIEW_MESSAGES = (
     "HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
     "SET_POSITION_TARGET_LOCAL_NED", "SENSOR_LINK", "JAMMER_BEARING", "EXTENDED_SYS_STATE", "STATUSTEXT",
-    "COMMAND_ACK",
+    "COMMAND_LONG", "COMMAND_ACK",
 )
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 MAV_AUTOPILOT_INVALID = 8
@@ -99,6 +99,7 @@ class FlightRecord:
     armed_t_s: FloatArray
     armed: NDArray[np.bool_]
     statustext: list[tuple[float, int, str]]
+    commands: list[tuple[float, str, str]]  # (vehicle time, "COMMAND_LONG"/"COMMAND_ACK", readable text)
     bearings: int
     clock_ratio: float  # vehicle seconds per tlog second (the speed-up of a simulation)
     warnings: list[str] = field(default_factory=list)
@@ -232,6 +233,7 @@ def build_record(tlog: TlogData, *, mission: Mission | None, planner: list[dict[
         ts = to_vehicle(st["_tlog_us"].astype(np.float64) / 1e6)
         for t, sev, raw in zip(ts.tolist(), st["severity"].tolist(), st["text"].tolist(), strict=True):
             texts.append((float(t), int(sev), bytes(raw).split(b"\0", 1)[0].decode("utf-8", "replace")))
+    commands = _commands(tlog, to_vehicle)
     jb = tlog.get("JAMMER_BEARING")
     if mission is None:
         notes.append("no mission: obstacles, sensors' requirements and jammer truth are not shown")
@@ -241,7 +243,32 @@ def build_record(tlog: TlogData, *, mission: Mission | None, planner: list[dict[
         name=name, source=source, tlog=tlog, mission=mission, planner=planner, extra=extra, track=track,
         setpoint_tlog_s=sp_tlog, setpoint_t_s=to_vehicle(sp_tlog), sensors=sensors,
         landed_t_s=landed_t, landed_state=landed, armed_t_s=armed_t, armed=armed, statustext=texts,
+        commands=commands,
         bearings=0 if jb is None else len(jb), clock_ratio=clock_ratio, warnings=warns, notes=notes)
+
+
+def _enum_name(enum: str, value: int) -> str:
+    from companion.link.dialect import uavdc as mavlink
+
+    entry = mavlink.enums.get(enum, {}).get(value)
+    return str(entry.name) if entry is not None else f"{enum} {value}"
+
+
+def _commands(tlog: TlogData, to_vehicle: Any) -> list[tuple[float, str, str]]:
+    """Commands sent and their acknowledgements, in time order, with enum names."""
+    out: list[tuple[float, str, str]] = []
+    cl = tlog.get("COMMAND_LONG")
+    if cl is not None:
+        for t, cmd, p1 in zip(to_vehicle(cl["_tlog_us"] / 1e6).tolist(), cl["command"].tolist(),
+                              cl["param1"].tolist(), strict=True):
+            out.append((float(t), "COMMAND_LONG", f"{_enum_name('MAV_CMD', int(cmd))} (param1 {p1:g})"))
+    ack = tlog.get("COMMAND_ACK")
+    if ack is not None:
+        for t, cmd, res in zip(to_vehicle(ack["_tlog_us"] / 1e6).tolist(), ack["command"].tolist(),
+                               ack["result"].tolist(), strict=True):
+            text = f"{_enum_name('MAV_CMD', int(cmd))}: {_enum_name('MAV_RESULT', int(res))}"
+            out.append((float(t), "COMMAND_ACK", text))
+    return sorted(out)
 
 
 def _autopilot_rows(arr: NDArray[Any]) -> NDArray[Any]:

@@ -233,3 +233,26 @@ def test_simulation_speedup_maps_tlog_time_to_vehicle_time(tmp_path: Path, missi
     assert s["setpoint_interval_ms"]["p50"] == pytest.approx(20.0 / 5.0, abs=0.01)
     assert s["flight_time_s"] == pytest.approx(f.t_landed_s - f.t_takeoff_s, abs=0.6)
     np.testing.assert_allclose(rec.setpoint_t_s[[0, -1]], [f.t_s[0], f.t_s[-1] - 0.02], atol=0.01)
+
+
+def test_commands_and_sensors_only_the_companion_knows(tmp_path: Path, mission: Mission) -> None:
+    from companion.link.dialect import uavdc as mavlink
+    from companion.review.synthetic import DEFAULT_BOOT_UNIX_S
+
+    f = scripted_flight(mission, CLOSE_PATH, speed_mps=12.0)
+    b = flight_tlog(mission, f, include=["HEARTBEAT", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"])
+    b.add(DEFAULT_BOOT_UNIX_S + 6.0, mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+          component=191)
+    b.add(DEFAULT_BOOT_UNIX_S + 6.1, mavlink.MAVLink_command_ack_message(400, 4))
+    b.write(tmp_path / "capture.tlog")
+    rec = load_record(tmp_path / "capture.tlog")
+    assert [(kind, text) for _, kind, text in rec.commands] == [
+        ("COMMAND_LONG", "MAV_CMD_COMPONENT_ARM_DISARM (param1 1)"),
+        ("COMMAND_ACK", "MAV_CMD_COMPONENT_ARM_DISARM: MAV_RESULT_FAILED")]
+    assert rec.commands[0][0] == pytest.approx(6.0, abs=0.01)
+    told = {"id": "sn1", "servable": True, "reason": None, "bits_required": 10, "bits_collected": 5}
+    s = compute_summary(rec, extra={"sensors": [told]})
+    assert s["sensors"] == [told]
+    assert s["completed"] is False
+    assert any("completion cannot be judged" in n for n in s["notes"])
+    assert s["min_clearance_m"] is None  # no mission, no obstacles to measure against
