@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.link.dialect import uavdc as mavlink
 from companion.mission import Mission, load_mission
@@ -167,3 +169,27 @@ def test_garbage_empty_and_unknown_ids() -> None:
     data = read_tlog_bytes(struct.pack(">Q", int(BOOT * 1e6)) + frame)
     assert data.unknown_ids == {54321: 1}
     assert any("54321" in w for w in data.warnings)
+
+
+def test_every_cut_point_reads_the_complete_records_before_it() -> None:
+    b = TlogBuilder()
+    for i in range(12):
+        b.add(BOOT + i, mavlink.MAVLink_sensor_link_message(i, 0, 1.0, 2400.0, 100 * i, 1000), component=159)
+        b.add(BOOT + i + 0.5, mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3))
+    buf = b.to_bytes()
+    ends = [off + n for off, n, _ in _records(buf)]
+    for cut in range(len(buf) + 1):
+        data = read_tlog_bytes(buf[:cut], ["SENSOR_LINK", "HEARTBEAT"])
+        complete = sum(1 for e in ends if e <= cut)
+        assert data.frames == complete
+        assert (data.truncated_bytes > 0) == (cut not in ends and cut > 0)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.binary(max_size=3000))
+def test_arbitrary_bytes_never_raise(raw: bytes) -> None:
+    data = read_tlog_bytes(raw)
+    assert data.frames >= 0
+    assert isinstance(data.warnings, list)
+    if raw:
+        assert data.warnings or data.frames > 0
