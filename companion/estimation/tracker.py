@@ -5,8 +5,11 @@ according to the radiation source" (Section 2, refs. [26, 27]) and feeds them to
 the SINR model (7) and the corridors of Algorithm 1; this module is that
 technology for a direction-finding payload. Per jammer:
 
-* a nearly-constant-velocity iterated EKF (:mod:`companion.estimation.ekf`) of
-  (x, y, vx, vy) at the jammer's known height, fed with azimuths;
+* two EKFs of (x, y, vx, vy) at the jammer's known height (:mod:`companion.estimation.ekf`),
+  one static and one nearly-constant-velocity, weighed by how well each explains the
+  bearings (:mod:`companion.estimation.multimodel`); the estimate is their mixture.
+  Azimuths are the measurement; elevation and received power, when the payload
+  reports them, add range information;
 * initialised from the mission ``prior`` (σ = ``prior_sigma_m``, velocity 0 ± speed_max),
   or, without a prior, by robust triangulation (:mod:`companion.estimation.triangulation`)
   of bearings taken along the vehicle's path. Until then the track is
@@ -101,6 +104,16 @@ class TrackerCounters:
 
 
 _COUNTER_NAMES = tuple(f.name for f in fields(TrackerCounters))
+
+
+def _as_float(value: Any, default: float | None = math.nan) -> Any:
+    """``float(value)``, or ``default`` for anything that is not a number (strings, None, objects)."""
+    if isinstance(value, str | bytes):
+        return default  # float("2") would parse, but a sensor sends numbers, never text
+    try:
+        return float(value)
+    except (TypeError, ValueError, OverflowError):
+        return default
 
 
 class _Track:
@@ -217,19 +230,15 @@ class JammerTracker:
         if isinstance(jammer_id, bool) or not 0 <= idx < len(self._tracks):
             c["bad_id"] += 1
             return False
-        try:
-            t = float(t_s)
-            b = float(bearing_deg)
-            sd = float(stddev_deg)
-        except (TypeError, ValueError, OverflowError):
-            c["bad_time"] += 1
-            return False
+        t = _as_float(t_s)
         if not (math.isfinite(t) and t >= 0.0):
             c["bad_time"] += 1
             return False
+        b = _as_float(bearing_deg)
         if not (math.isfinite(b) and abs(b) <= cfg.bearing_abs_max_deg):
             c["bad_bearing"] += 1
             return False
+        sd = _as_float(stddev_deg)
         if not (math.isfinite(sd) and 0.0 <= sd <= cfg.stddev_max_deg):  # 0 (a perfect sensor) gets the floor
             c["bad_stddev"] += 1
             return False
@@ -315,9 +324,8 @@ class JammerTracker:
 
     def _optional(self, value: Any, abs_max: float, counter: str) -> float:
         """An optional message field: NaN = not measured; anything else unusable is counted and ignored."""
-        try:
-            v = float(value)
-        except (TypeError, ValueError, OverflowError):
+        v = _as_float(value, None)
+        if v is None:
             self._counts[counter] += 1
             return math.nan
         if math.isnan(v):

@@ -291,6 +291,14 @@ def test_outliers_are_gated_and_the_estimate_still_converges() -> None:
         assert np.all(f.errors[-1] <= 10.0), f.errors[-1]
 
 
+def test_no_prior_jammers_with_outliers_are_triangulated_in_most_runs() -> None:
+    """10 % garbage bearings before the first fix: a chance agreement can still mislead one run in ~10."""
+    m = _mission("paper-static-jamming", drop_priors=True)
+    finals = [_fly(m, seed, outlier_fraction=0.1).errors[-1] for seed in range(30, 36)]
+    good = sum(bool(np.all(e <= 10.0)) for e in finals)
+    assert good >= 5, finals
+
+
 def test_outliers_on_moving_jammers_with_power() -> None:
     m = _mission("paper-dynamic-jamming")
     f = _fly(m, 17, outlier_fraction=0.1, power=True)
@@ -316,7 +324,10 @@ def test_hostile_values_never_raise_and_are_counted() -> None:
         (1.0, 0, math.inf, 2.0, v, "bad_bearing"),
         (1.0, 0, -math.inf, 2.0, v, "bad_bearing"),
         (1.0, 0, 1e30, 2.0, v, "bad_bearing"),
-        (1.0, 0, "north", 2.0, v, "bad_time"),
+        (1.0, 0, "north", 2.0, v, "bad_bearing"),
+        (1.0, 0, 10.0, "2", v, "bad_stddev"),
+        (1.0, 0, 10.0, None, v, "bad_stddev"),
+        ("soon", 0, 10.0, 2.0, v, "bad_time"),
         (1.0, 255, 10.0, 2.0, v, "bad_id"),
         (1.0, 2, 10.0, 2.0, v, "bad_id"),
         (1.0, -1, 10.0, 2.0, v, "bad_id"),
