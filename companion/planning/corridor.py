@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -88,6 +89,16 @@ def worst_case_sinr(
     return channel.sinr(pts, k, worst_case_jammers(pts, jam, rad))
 
 
+def _next(x: NDArray[Any]) -> NDArray[Any]:
+    """x shifted by one along axis 0, wrapping (np.roll(x, -1, axis=0), several times cheaper)."""
+    return np.concatenate((x[1:], x[:1]))
+
+
+def _prev(x: NDArray[Any]) -> NDArray[Any]:
+    """x shifted back by one along axis 0, wrapping (np.roll(x, 1, axis=0))."""
+    return np.concatenate((x[-1:], x[:-1]))
+
+
 def _box_exit(c: FloatArray, u: FloatArray, box: Bounds) -> FloatArray:
     """Distance from c along each unit direction u (V, 2) to the box boundary."""
     lo = np.array([box.x_m[0], box.y_m[0]])
@@ -104,8 +115,8 @@ def _convexify(r: FloatArray, u: FloatArray) -> FloatArray:
     n = r.shape[0]
     for _ in range(3 * n):
         v = r[:, None] * u
-        prev = np.roll(v, 1, axis=0)
-        nxt = np.roll(v, -1, axis=0)
+        prev = _prev(v)
+        nxt = _next(v)
         e1 = v - prev
         e2 = nxt - v
         turn = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
@@ -133,11 +144,11 @@ def _clip(poly: FloatArray, normal: FloatArray, offset: float) -> FloatArray:
     if float(s.max()) <= 1e-9:
         return poly  # the usual case: the convex inscribed polygon already respects the cut
     keep = s <= 1e-9
-    s_next = np.roll(s, -1)
-    cross = keep != np.roll(keep, -1)
+    s_next = _next(s)
+    cross = keep != _next(keep)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.where(cross, s / (s - s_next), 0.0)
-    hit = poly + t[:, None] * (np.roll(poly, -1, axis=0) - poly)
+    hit = poly + t[:, None] * (_next(poly) - poly)
     # Per vertex i: v_i if kept, then the crossing on edge (i, i+1) if any — in boundary order.
     cand = np.stack([poly, hit], axis=1).reshape(-1, 2)
     mask = np.stack([keep, cross], axis=1).reshape(-1)
@@ -153,7 +164,7 @@ def _closest_points(poly: FloatArray, xy: FloatArray) -> FloatArray:
     if xy.shape[0] == 0:
         return np.zeros((0, 2))
     a = poly
-    e = np.roll(poly, -1, axis=0) - a  # (V, 2)
+    e = _next(poly) - a  # (V, 2)
     ee = np.maximum(np.einsum("vi,vi->v", e, e), 1e-18)
     t = np.clip(np.einsum("jvi,vi->jv", xy[:, None, :] - a[None, :, :], e) / ee, 0.0, 1.0)
     near = a[None, :, :] + t[..., None] * e[None, :, :]  # (J, V, 2)
@@ -184,7 +195,7 @@ def _inside(poly: FloatArray, xy: FloatArray) -> NDArray[np.bool_]:
     """Which points lie inside the convex CCW polygon (boundary included)."""
     if xy.shape[0] == 0 or poly.shape[0] < 3:
         return np.zeros(xy.shape[0], dtype=bool)
-    e = np.roll(poly, -1, axis=0) - poly
+    e = _next(poly) - poly
     cross = e[None, :, 0] * (xy[:, None, 1] - poly[None, :, 1]) - e[None, :, 1] * (xy[:, None, 0] - poly[None, :, 0])
     return np.asarray(np.all(cross >= -1e-9, axis=1), dtype=bool)
 
@@ -219,13 +230,13 @@ def _dedupe(poly: FloatArray, tol_m: float = 1e-6) -> FloatArray:
     """Drop vertices that coincide with their successor (clipping leaves such pairs)."""
     if poly.shape[0] == 0:
         return poly
-    gap = np.hypot(*(np.roll(poly, -1, axis=0) - poly).T)
+    gap = np.hypot(*(_next(poly) - poly).T)
     return poly[gap > tol_m]
 
 
 def _halfplanes(poly: FloatArray) -> tuple[FloatArray, FloatArray]:
     """A, b of a convex CCW polygon: one outward-normal row per edge."""
-    e = np.roll(poly, -1, axis=0) - poly
+    e = _next(poly) - poly
     length = np.hypot(e[:, 0], e[:, 1])
     keep = length > 1e-9
     normal = np.column_stack([e[:, 1], -e[:, 0]])[keep] / length[keep, None]
@@ -235,7 +246,7 @@ def _halfplanes(poly: FloatArray) -> tuple[FloatArray, FloatArray]:
 def _samples(poly: FloatArray, c: FloatArray, per_edge: int = 6) -> FloatArray:
     """Boundary points (vertices and along edges) plus the polygon scaled by 1/2 about c."""
     t = np.arange(per_edge, dtype=float) / per_edge
-    nxt = np.roll(poly, -1, axis=0)
+    nxt = _next(poly)
     edge = (poly[:, None, :] + t[None, :, None] * (nxt - poly)[:, None, :]).reshape(-1, 2)
     return np.vstack([edge, c + 0.5 * (poly - c), c[None, :]])
 
