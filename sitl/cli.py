@@ -24,6 +24,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     p.add_argument("--seed", type=int, default=None, help="overrides sim.seed")
+    p.add_argument(
+        "--peer",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="also stream to this address without waiting for it to send (repeatable)",
+    )
+    p.add_argument("--position-noise-m", type=float, default=0.0, help="1-sigma noise on reported positions")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     p.add_argument("--payloads-only", action="store_true", help="serve only SENSOR_LINK and JAMMER_BEARING")
     p.add_argument("--vehicle", default=None, help="autopilot URL for --payloads-only (udpout:H:P or udpin:H:P)")
@@ -57,6 +65,13 @@ def _faults(mission: Mission, args: argparse.Namespace) -> Faults:
         raise UsageError(f"bad fault option: {exc}") from exc
 
 
+def _host_port(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise UsageError(f"--peer {text!r}: expected HOST:PORT")
+    return (host, int(port))
+
+
 async def _run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     _, listen = parse_udp_url(args.listen)
@@ -81,6 +96,8 @@ async def _run(args: argparse.Namespace) -> int:
         autopilot=args.autopilot,
         seed=args.seed,
         faults=_faults(mission, args),
+        position_noise_m=args.position_noise_m,
+        peers=[_host_port(p) for p in args.peer],
     ) as sitl:
         print(f"uavdc-sitl: {args.autopilot} on udp:{listen[0]}:{sitl.port}", file=sys.stderr, flush=True)
         if args.duration is not None:

@@ -473,6 +473,13 @@ class SimCore:
             if self.ap.armed:
                 self._battery_pct = max(0.0, self._battery_pct - 0.02 * self.dt_s)
             out.extend(self._due())
+        for text in self.ap.new_events():
+            severity = (
+                mavlink.MAV_SEVERITY_WARNING
+                if ("denied" in text or "lost" in text or "timed out" in text)
+                else mavlink.MAV_SEVERITY_INFO
+            )
+            out.append(Outgoing(AUTOPILOT_COMPONENT, mavlink.MAVLink_statustext_message(severity, text[:50].encode())))
         return out
 
     def _due(self) -> list[Outgoing]:
@@ -580,9 +587,12 @@ class SimCore:
         return m.MAV_RESULT_UNSUPPORTED, []
 
     def _on_set_mode(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
+        result = mavlink.MAV_RESULT_DENIED
         if msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self.ap.set_mode(int(msg.custom_mode), self.t_s)
-        return []
+            result = self.ap.set_mode(int(msg.custom_mode), self.t_s)
+        # ArduPilot acknowledges the legacy SET_MODE message with a COMMAND_ACK carrying its message id.
+        ack = mavlink.MAVLink_command_ack_message(mavlink.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, src[0], src[1])
+        return [Outgoing(AUTOPILOT_COMPONENT, ack)]
 
     def _on_timesync(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
         if msg.tc1 != 0:

@@ -66,6 +66,7 @@ class Sitl:
         clock: Clock | None = None,
         faults: Faults | None = None,
         position_noise_m: float = 0.0,
+        peers: list[Address] | None = None,
     ) -> None:
         self.mission = mission
         self.listen = listen
@@ -83,7 +84,8 @@ class Sitl:
         fault_cfg = faults if faults is not None else (mission.sim.faults if mission.sim is not None else Faults())
         self.faults = FaultInjector(fault_cfg, np.random.default_rng(self.core.fault_seed), lambda: self.core.t_s)
         self.counters: dict[str, int] = self.core.counters
-        self.peers: list[Address] = []
+        # Fixed peers get telemetry without sending first (like PX4 SITL's stream to a GCS on 14550).
+        self.peers: list[Address] = list(peers or [])
         self._parser = DatagramParser()
         self._packers = {c: Packer(SYSTEM_ID, c) for c in _OUR_COMPONENTS if c}
         self._transport: asyncio.DatagramTransport | None = None

@@ -15,6 +15,7 @@ acceleration targets time out after 3 s (the vehicle then stops and holds).
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 
@@ -97,7 +98,9 @@ class Autopilot:
         self._guided_takeoff = False
         self._has_flown = False
         self._rtl_alt = 0.0
-        self.events: list[str] = []
+        # Log of what happened ("<t_s> <text>"), newest last; ``new_events`` drains it for STATUSTEXT.
+        self.events: collections.deque[str] = collections.deque(maxlen=1000)
+        self._unsent_events: list[str] = []
 
     # -- state -------------------------------------------------------------------
 
@@ -128,6 +131,12 @@ class Autopilot:
 
     def _event(self, text: str) -> None:
         self.events.append(f"{self._t:.2f} {text}")
+        self._unsent_events.append(text)
+
+    def new_events(self) -> list[str]:
+        """Events since the last call (the vehicle announces them as STATUSTEXT)."""
+        out, self._unsent_events = self._unsent_events, []
+        return out
 
     # -- mode changes --------------------------------------------------------------
 

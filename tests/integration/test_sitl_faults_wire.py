@@ -77,3 +77,18 @@ async def test_latency_duplication_and_gps_glitch(start_sitl, mav_client, defaul
     assert all(abs(m.x - 10.0) < 0.01 and abs(m.y + 20.0) < 0.01 for m in in_glitch)
     assert all(abs(m.x) < 0.01 and abs(m.y) < 0.01 for m in outside)
     assert sitl.truth.position_ned[:2] == pytest.approx((0.0, 0.0), abs=1e-6)  # only the report jumped
+
+
+async def test_fixed_peer_gets_telemetry_without_sending(start_sitl, free_udp_port) -> None:  # type: ignore[no-untyped-def]
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", free_udp_port))
+        s.setblocking(False)
+        sitl = await start_sitl(speedup=5.0, peers=[("127.0.0.1", free_udp_port)])
+        await sitl.sleep(1.0)
+        loop = asyncio.get_running_loop()
+        data = await asyncio.wait_for(loop.sock_recv(s, 4096), 5.0)
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        assert any(m.get_type() != "BAD_DATA" for m in parser.parse_buffer(data) or [])

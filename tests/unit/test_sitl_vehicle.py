@@ -287,3 +287,20 @@ def test_setpoints_in_unsupported_frames_are_counted_not_used() -> None:
                                                            0, 0, 0, 0, 0, 0, 0, 0))
     assert d.core.counters["unsupported_frames"] == 1
     assert d.ap.offboard_stream_ok(d.core.t_s) is False
+
+
+def test_statustext_and_legacy_set_mode_ack() -> None:
+    d = Driver("ardupilot")
+    d.run(1.2)
+    replies = d.send(M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4))
+    acks = [o.msg for o in replies if o.msg.get_type() == "COMMAND_ACK"]
+    assert acks and acks[0].command == M.MAVLINK_MSG_ID_SET_MODE and acks[0].result == M.MAV_RESULT_ACCEPTED
+    d.run(0.1)
+    texts = [m.text for m in _sent(d, "STATUSTEXT")]
+    assert any("GUIDED" in t for t in texts)
+    d2 = Driver()
+    d2.run(1.2)
+    assert d2.set_mode_px4(6) == M.MAV_RESULT_DENIED
+    d2.run(0.1)
+    warn = [m for m in _sent(d2, "STATUSTEXT") if "offboard denied" in m.text]
+    assert warn and warn[0].severity == M.MAV_SEVERITY_WARNING
