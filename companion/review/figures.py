@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from companion.review.metrics import EnergySeries
 from companion.review.record import FlightRecord
 
-__all__ = ["FIGURES", "FigureSpec", "Rendered", "Run", "Skipped", "render"]
+__all__ = ["COMPARE_FIGURES", "FIGURES", "FigureSpec", "Rendered", "Run", "Skipped", "render"]
 
 FloatArray = NDArray[np.float64]
 _DPI = 100
@@ -112,7 +112,9 @@ def _top_view(plt: Any, runs: Sequence[Run]) -> Any:
     ax.set_ylabel("north x [m]")
     ax.set_aspect("equal", adjustable="datalim")
     frame = tracked[0].record.track.frame if tracked[0].record.track is not None else ""
-    ax.set_title("Top view" + ("" if frame == "mission" else f" ({frame})"))
+    names = {r.mission.name for r in runs if r.mission is not None}
+    scene = f" (obstacles and sensors of {mission.name})" if len(names) > 1 and mission is not None else ""
+    ax.set_title("Top view" + ("" if frame == "mission" else f" ({frame})") + scene)
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0)
     fig.tight_layout()
@@ -389,6 +391,29 @@ def _view3d(plt: Any, runs: Sequence[Run]) -> Any:
     return fig
 
 
+def _energy_bars(plt: Any, runs: Sequence[Run]) -> Any:
+    """Final energies normalised by the largest run, as the paper's Figs. 8 and 11 present them."""
+    keys = (("paper_effort", "paper effort"), ("accel_integral", "∫|a|dt"), ("propulsion_j", "propulsion"))
+    vals = np.array([[float((r.summary.get("energy") or {}).get(k) or np.nan) for k, _ in keys] for r in runs])
+    if not np.any(np.isfinite(vals)):
+        raise Skipped("no run has energy figures (no position messages)")
+    top = np.nanmax(vals, axis=0)
+    norm = np.where(top > 0, vals / np.where(top > 0, top, 1.0), 0.0)
+    fig, ax = plt.subplots(figsize=(max(7, 2.2 * len(runs) + 3), 4.5))
+    width = 0.8 / len(runs)
+    x = np.arange(len(keys))
+    for i, (run, col) in enumerate(zip(runs, _colors(len(runs)), strict=True)):
+        ax.bar(x + (i - (len(runs) - 1) / 2) * width, norm[i], width, color=col, label=run.label)
+    ax.set_xticks(x, [label for _, label in keys])
+    ax.set_ylabel("normalised to the largest run")
+    ax.set_ylim(0, 1.15)
+    ax.set_title("Energy per run (normalised)")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
 FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("top_view", "Top view: flown and planned paths, obstacles, corridors, jammers", _top_view),
     FigureSpec("data_remaining", "Data remaining per sensor node (cf. paper Figs. 7, 10)", _data_remaining),
@@ -397,6 +422,10 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("energy", "Cumulative energy measures (cf. Figs. 8, 11)", _energy),
     FigureSpec("timing", "Replan solve time and setpoint interval", _timing),
     FigureSpec("view3d", "3-D view of the flight", _view3d),
+)
+# Only for --compare: one bar per run makes no sense alone.
+COMPARE_FIGURES: tuple[FigureSpec, ...] = (
+    FigureSpec("energy_bars", "Normalised energy per run (cf. Figs. 8, 11)", _energy_bars),
 )
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import UavdcError
-from companion.review.figures import Rendered, Run, render
+from companion.review.figures import COMPARE_FIGURES, FIGURES, Rendered, Run, render
 from companion.review.html_report import report_html
 from companion.review.metrics import compute_summary, energy_series, flight_window
 from companion.review.record import FlightRecord, load_record
@@ -67,7 +67,7 @@ def review(path: Path, out: Path, *, compare: list[Path] | None = None) -> Revie
     records = [load_record(p) for p in paths]
     labels = _unique_labels(records)
     runs = [make_run(r, label) for r, label in zip(records, labels, strict=True)]
-    figures, notes = render(runs)
+    figures, notes = render(runs, FIGURES if len(runs) == 1 else (*FIGURES, *COMPARE_FIGURES))
     prefix = "compare_" if len(runs) > 1 else ""
     out = Path(out)
     try:

@@ -154,7 +154,8 @@ def test_compare_overlays_runs_with_their_names(tmp_path: Path) -> None:
     b = _write_record(tmp_path / "data1m", "paper-data-1m", speed_mps=20.0)
     result = review(a, tmp_path / "cmp", compare=[b])
     names = {p.name for p in result.figures}
-    assert {"compare_data_remaining.png", "compare_energy.png", "compare_speed_height.png"} <= names
+    assert {"compare_data_remaining.png", "compare_energy.png", "compare_speed_height.png",
+            "compare_energy_bars.png"} <= names
     assert len(result.summaries) == 2
     html = result.report.read_text()
     for mission_name in ("paper-data-100k", "paper-data-1m"):
