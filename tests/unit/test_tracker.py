@@ -78,6 +78,7 @@ def _fly(
     noise_deg: float = 2.0,
     outlier_fraction: float = 0.0,
     power: bool = False,
+    elevation: bool = False,
     path: Callable[[float], FloatArray] | None = None,
     tracker: JammerTracker | None = None,
     eval_hz: float = 1.0,
@@ -112,7 +113,12 @@ def _fly(
                 h = math.sqrt(kf / (kf + 1.0)) + math.sqrt(0.5 / (kf + 1.0)) * complex(*rng.standard_normal(2))
                 gain = m.radio.mu0 * abs(h) ** 2 / d**m.radio.path_loss_exponent
                 pw = 10.0 * math.log10(jam.tx_power_mw * gain)
-            trk.update_bearing(float(t), j, b % 360.0, noise_deg, v, power_dbm=pw)
+            el = math.nan
+            if elevation:
+                dh = jam.height_m - v[2]
+                el = math.degrees(math.atan2(dh, math.hypot(tru[j, 0] - v[0], tru[j, 1] - v[1])))
+                el += noise_deg * rng.standard_normal()
+            trk.update_bearing(float(t), j, b % 360.0, noise_deg, v, elevation_deg=el, power_dbm=pw)
         if k % every != every - 1:
             continue
         e = k // every
@@ -163,6 +169,16 @@ def test_dynamic_jammers_with_power_track_within_10_m_near_the_vehicle() -> None
     # At t = 60 s the vehicle hovers at the goal, 200-340 m from the jammers: range is weakly
     # observable there, so the bound is looser (the radius still contains the truth, above).
     assert float(np.max(final)) <= 60.0, final
+
+
+def test_elevation_gives_range_when_the_vehicle_flies_higher() -> None:
+    """At 80 m over 30 m jammers a 2-deg elevation pins the range the bearings cannot."""
+    m = _mission("paper-dynamic-jamming")
+    path = _path([(0.0, 0.0, 80.0), (250.0, 60.0, 80.0), (500.0, 0.0, 80.0)], 10.0)
+    with_el = np.array([_fly(m, s, path=path, elevation=True).errors[-1] for s in (23, 24, 25)])
+    without = np.array([_fly(m, s, path=path).errors[-1] for s in (23, 24, 25)])
+    assert float(np.median(with_el)) <= 15.0, with_el
+    assert float(np.median(with_el)) < 0.25 * float(np.median(without)), (with_el, without)
 
 
 def test_dynamic_jammers_bearings_only_are_tracked_near_the_vehicle() -> None:
