@@ -25,6 +25,7 @@ __all__ = ["BEARING_COMPONENT", "RADIO_COMPONENT", "Outgoing", "Payloads"]
 BEARING_COMPONENT = mavlink.MAV_COMP_ID_PERIPHERAL  # 158
 RADIO_COMPONENT = 159
 DEFAULT_LINK_HZ = 10.0
+MIN_RADIO_HZ = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,12 +49,14 @@ class Payloads:
         self.bearings = BearingSensor(self.radio.channel, noise, bearing_rng)
         self.link_hz = DEFAULT_LINK_HZ
         self._next_link_t = 0.0
+        self._next_radio_t = 0.0
         self._next_bearing_t = 0.0
         self._last_link_t: float | None = None
         self.last_links: list[LinkSample] = []
 
     def set_link_hz(self, hz: float) -> None:
         self.link_hz = hz
+        self._next_radio_t = min(self._next_radio_t, self._next_link_t)
 
     def set_bearing_hz(self, hz: float) -> None:
         self.bearing_hz = hz
@@ -62,18 +65,20 @@ class Payloads:
         """Messages due at payload time ``t_s`` (jammer motion time); stamped ``time_usec`` (default t_s)."""
         out: list[Outgoing] = []
         usec = int(t_s * 1e6) if time_usec is None else time_usec
-        if self.link_hz > 0 and t_s + 1e-9 >= self._next_link_t and self.radio.n_sensors:
+        if self.radio.n_sensors and t_s + 1e-9 >= self._next_radio_t:
+            # The radio integrates bits at >= MIN_RADIO_HZ even when SENSOR_LINK is slow or switched off.
             dt = 0.0 if self._last_link_t is None else t_s - self._last_link_t
             self._last_link_t = t_s
-            jam = self.jammers.position_xyh(t_s)
-            self.last_links = self.radio.sample(p_xyh, jam, dt)
-            for s in self.last_links:
-                sinr_db = s.sinr_db if math.isfinite(s.sinr_db) else -200.0
-                msg = mavlink.MAVLink_sensor_link_message(
-                    usec, s.sensor_id, sinr_db, s.rate_bps, s.bits_received, s.bits_required
-                )
-                out.append(Outgoing(RADIO_COMPONENT, msg))
-            self._next_link_t = _next(self._next_link_t, 1.0 / self.link_hz, t_s)
+            self.last_links = self.radio.sample(p_xyh, self.jammers.position_xyh(t_s), dt)
+            self._next_radio_t = _next(self._next_radio_t, 1.0 / max(self.link_hz, MIN_RADIO_HZ), t_s)
+            if self.link_hz > 0 and t_s + 1e-9 >= self._next_link_t:
+                for s in self.last_links:
+                    sinr_db = s.sinr_db if math.isfinite(s.sinr_db) else -200.0
+                    msg = mavlink.MAVLink_sensor_link_message(
+                        usec, s.sensor_id, sinr_db, s.rate_bps, s.bits_received, s.bits_required
+                    )
+                    out.append(Outgoing(RADIO_COMPONENT, msg))
+                self._next_link_t = _next(self._next_link_t, 1.0 / self.link_hz, t_s)
         if self.bearing_hz > 0 and t_s + 1e-9 >= self._next_bearing_t and self.jammers.n_jammers:
             jam = self.jammers.position_xyh(t_s)
             for b in self.bearings.measure(p_xyh, jam):

@@ -92,3 +92,13 @@ async def test_fixed_peer_gets_telemetry_without_sending(start_sitl, free_udp_po
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
         assert any(m.get_type() != "BAD_DATA" for m in parser.parse_buffer(data) or [])
+
+
+async def test_two_peers_both_get_telemetry_and_acks_reach_the_sender(sitl, mav_client) -> None:  # type: ignore[no-untyped-def]
+    a = await mav_client(sitl.port)
+    b = await mav_client(sitl.port)
+    await a.wait("HEARTBEAT")
+    await b.wait("HEARTBEAT")
+    assert len(sitl.peers) == 2
+    assert await a.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == M.MAV_RESULT_ACCEPTED
+    await b.wait("GLOBAL_POSITION_INT")

@@ -71,3 +71,18 @@ def test_bits_integrate_and_stop_at_data_bits() -> None:
     for _ in range(400):
         s = radio.sample(P, JAM, 1.0)[0]
     assert s.bits_received == s.bits_required == m.sensors[0].data_bits
+
+
+def test_bits_keep_counting_when_sensor_link_is_switched_off() -> None:
+    from sitl.payloads import Payloads
+
+    m = _mission(rician_k_db=60.0)
+    pl = Payloads(m, np.random.default_rng(6), np.random.default_rng(7))
+    pl.set_link_hz(0.0)
+    pl.set_bearing_hz(0.0)
+    out = []
+    for n in range(201):
+        out += pl.due(n * 0.01, P)
+    assert out == []
+    rate = float(Channel.from_mission(m).rate_bps(P.reshape(1, 3), 0, pl.jammers.position_xyh(0.0))[0])
+    assert pl.radio.bits[0] == pytest.approx(2.0 * rate, rel=0.05)
