@@ -48,7 +48,7 @@ from companion.estimation.triangulation import Fix, triangulate
 from companion.mission import MAX_COORD_M, Mission
 from companion.planning.types import JammerEstimate
 
-__all__ = ["JammerTracker", "TrackStatus", "TrackerCounters"]
+__all__ = ["JammerTracker", "TrackInfo", "TrackStatus", "TrackerCounters"]
 
 FloatArray = NDArray[np.float64]
 
@@ -104,6 +104,17 @@ class TrackerCounters:
 
 
 _COUNTER_NAMES = tuple(f.name for f in fields(TrackerCounters))
+
+
+@dataclass(frozen=True, slots=True)
+class TrackInfo:
+    """What a status page or a log wants to know about one jammer's track."""
+
+    index: int
+    status: TrackStatus
+    origin: str  # "prior", "triangulation" or "none" (UNKNOWN)
+    static_probability: float  # weight of the static hypothesis (NaN while UNKNOWN)
+    last_bearing_s: float | None  # time of the last bearing that passed the time checks
 
 
 def _as_float(value: Any, default: float | None = math.nan) -> Any:
@@ -426,6 +437,14 @@ class JammerTracker:
 
     def status(self, index: int) -> TrackStatus:
         return TrackStatus.UNKNOWN if self._tracks[index].ekf is None else TrackStatus.TRACKING
+
+    def info(self, index: int) -> TrackInfo:
+        track = self._tracks[index]
+        ekf = track.ekf
+        if ekf is None:
+            return TrackInfo(index, TrackStatus.UNKNOWN, "none", math.nan, track.last_t)
+        origin = "triangulation" if track.triangulated else "prior"
+        return TrackInfo(index, TrackStatus.TRACKING, origin, float(ekf.mu[0]), track.last_t)
 
     def estimate(self, index: int, t_s: float, *, horizon_s: float = 0.0) -> JammerEstimate:
         """Jammer ``index`` predicted to ``t_s`` (never retrodicted: an older ``t_s`` gives the latest state).

@@ -139,6 +139,7 @@ def test_static_jammers_converge_from_the_prior(speed_mps: float) -> None:
     for seed in (1, 2):
         f = _fly(m, seed, speed_mps=speed_mps)
         assert np.all(f.errors[-1] <= 10.0), f.errors[-1]
+        assert all(f.tracker.info(j).static_probability > 0.9 for j in range(2))  # it knows they are static
         assert np.all(f.errors[0] > f.errors[-1])
         assert f.tracker.counters.accepted > 0.95 * f.tracker.counters.received
 
@@ -160,6 +161,7 @@ def test_dynamic_jammers_with_power_track_within_10_m_near_the_vehicle() -> None
     for seed in (1, 2, 3):
         f = _fly(m, seed, power=True)
         assert f.tracker.counters.power_fused > 0.9 * f.tracker.counters.accepted
+        assert all(f.tracker.info(j).static_probability < 0.1 for j in range(2))  # it knows they move
         near.append(f.errors[(f.ranges < 100.0) & (f.times[:, None] > 10.0)])
         final.append(f.errors[-1])
         assert np.all(f.inside[-1])
@@ -264,6 +266,7 @@ def test_no_prior_jammers_are_triangulated() -> None:
     corners = np.array([[x, y] for x in box.x_m for y in box.y_m])
     assert np.all(np.hypot(*(corners - placeholder.position).T) <= placeholder.radius_m + 1e-9)
     assert trk.known_estimates(0.0) == []
+    assert trk.info(1).origin == "none" and math.isnan(trk.info(1).static_probability)
     assert np.all(np.isnan(trk.error_m(0.0, JammerTruth(m).position_xy(0.0))))
     for seed in (11, 12):
         f = _fly(m, seed)
@@ -271,6 +274,8 @@ def test_no_prior_jammers_are_triangulated() -> None:
         assert f.status[-1] == (TrackStatus.TRACKING, TrackStatus.TRACKING)
         assert f.tracker.counters.triangulated >= 2 and f.tracker.counters.buffered > 0
         assert np.all(f.errors[-1] <= 10.0), f.errors[-1]
+        info = f.tracker.info(0)
+        assert info.origin == "triangulation" and info.static_probability > 0.5 and info.last_bearing_s == 60.0
         errs = f.tracker.error_m(60.0, JammerTruth(m).position_xy(60.0))
         assert np.allclose(errs, f.errors[-1])
         assert len(f.tracker.known_estimates(60.0)) == 2
