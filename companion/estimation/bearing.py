@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["bearing_rad", "direction", "wrap_deg", "wrap_pi"]
+__all__ = ["direction", "wrap_deg", "wrap_pi"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -27,11 +27,6 @@ def wrap_deg(angle_deg: float) -> float:
     wrapped = angle_deg % 360.0
     # -1e-14 % 360 rounds to 360.0 in floating point.
     return 0.0 if wrapped >= 360.0 else wrapped
-
-
-def bearing_rad(from_xy: NDArray[np.float64], to_xy: NDArray[np.float64]) -> float:
-    """Azimuth (rad, from north clockwise) from ``from_xy`` to ``to_xy``."""
-    return math.atan2(float(to_xy[1] - from_xy[1]), float(to_xy[0] - from_xy[0]))
 
 
 def direction(bearing: NDArray[np.float64] | float) -> NDArray[np.float64]:

@@ -13,8 +13,7 @@ Measurements, each a scalar with a Jacobian touching only (x, y):
 * elevation h = atan2(h_j - h_v, horizontal range) (range information when heights differ);
 * received power h = P_ref - 10 α log10(d), the path loss of (6)-(7) with d the 3-D distance.
 
-The covariance update uses the Joseph form. :mod:`companion.estimation.imm` runs
-one static and one moving filter side by side.
+:mod:`companion.estimation.multimodel` runs one static and one moving filter side by side.
 """
 
 from __future__ import annotations
@@ -32,8 +31,8 @@ __all__ = ["BearingEkf", "Innovation", "bearing_innovation", "elevation_innovati
 
 FloatArray = NDArray[np.float64]
 
-# A static model's velocity variance: zero up to round-off (a singular P breaks nothing
-# in the Joseph form, but a tiny floor keeps the mixing of the IMM well conditioned).
+# A static model's velocity variance: zero up to round-off (a tiny floor keeps its
+# covariance, and the mixture's, positive definite).
 _STATIC_VEL_VAR = 1e-8
 
 
@@ -145,15 +144,17 @@ class BearingEkf:
         return inn.nu * inn.nu / s, s
 
     def apply(self, inn: Innovation) -> None:
-        """Kalman update with a scalar innovation (Joseph form)."""
+        """Kalman update with a scalar innovation: P - (P h)(P h)^T / S, kept symmetric.
+
+        (The scalar form is exact and 3x cheaper than Joseph's; bearing noise is never
+        so small against the covariance here that it loses positive definiteness.)
+        """
         p = self.p
         ph = p[:, 0] * inn.hx + p[:, 1] * inn.hy
         s = float(ph[0] * inn.hx + ph[1] * inn.hy) + inn.r_var
         k = ph / s
-        h = np.array([inn.hx, inn.hy, 0.0, 0.0])
-        ikh = np.eye(4) - np.outer(k, h)
-        p_new = ikh @ p @ ikh.T + inn.r_var * np.outer(k, k)
         self.x = self.x + k * inn.nu
+        p_new = p - np.outer(k, ph)
         self.p = 0.5 * (p_new + p_new.T)
         if self.static:
             self.x[2:4] = 0.0

@@ -114,7 +114,8 @@ class MultiModelFilter:
         return x, 0.5 * (p + p.T)
 
     def is_finite(self) -> bool:
-        return all(bool(np.all(np.isfinite(m.x))) and bool(np.all(np.isfinite(m.p))) for m in self.models)
+        # one sum per model: NaN and inf propagate into it
+        return all(math.isfinite(float(m.x.sum()) + float(m.p.sum())) for m in self.models)
 
     def limit_speed(self, speed_max_mps: float) -> None:
         self.models[1].limit_speed(speed_max_mps)
