@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from companion.mission import Mission
 from companion.planning.channel import Channel
 from companion.planning.corridor import find_corridors
-from companion.planning.obstacles import correct_path
+from companion.planning.obstacles import correct_path, segments_clear
 from companion.planning.ordering import visit_order
 from companion.planning.types import Corridor, InitialPath, Unservable, VehicleState
 
@@ -170,6 +170,52 @@ def _subdivide(pts: FloatArray, dwell: NDArray[np.bool_], max_step_m: float) -> 
     return new_pts, np.concatenate([dwell[:, :1], flags], axis=1)
 
 
+def _retime(
+    pts: FloatArray, dwell: NDArray[np.bool_], max_step_m: float, mission: Mission
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Make every slot step at most max_step_m (v_max·δ) after the obstacle correction.
+
+    A run of consecutive too-long steps outside any dwell is re-spaced evenly by
+    arc length with the fewest slots that suffice (sideways moves lengthen a whole
+    stretch by a little; one extra slot per step would be wasteful), provided the
+    re-spaced chords still clear the obstacles; otherwise each step is subdivided.
+    """
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    over = seg > max_step_m * (1.0 + 1e-9)
+    if not over.any():
+        return pts, dwell
+    out_p: list[FloatArray] = [pts[:1]]
+    out_d: list[NDArray[np.bool_]] = [dwell[:, :1]]
+    i = 0
+    n_seg = seg.shape[0]
+    while i < n_seg:
+        if not over[i]:
+            out_p.append(pts[i + 1 : i + 2])
+            out_d.append(dwell[:, i + 1 : i + 2])
+            i += 1
+            continue
+        j = i
+        while j < n_seg and over[j]:
+            j += 1
+        run = pts[i : j + 1]  # points i..j, segments i..j-1 all too long
+        cum = np.concatenate([[0.0], np.cumsum(seg[i:j])])
+        n = max(math.ceil(float(cum[-1]) / max_step_m - 1e-9), 1)
+        s = cum[-1] * np.arange(1, n + 1, dtype=float) / n
+        even = np.column_stack([np.interp(s, cum, run[:, c]) for c in range(3)])
+        even[-1] = pts[j]
+        interior_dwell = bool(dwell[:, i + 1 : j].any()) if j > i + 1 else False
+        if j > i + 1 and not interior_dwell and segments_clear(np.vstack([pts[i : i + 1], even]), mission):
+            flags = np.zeros((dwell.shape[0], n), dtype=bool)
+            flags[:, -1] = dwell[:, j]
+        else:
+            even, flags = _subdivide(run, dwell[:, i : j + 1], max_step_m)
+            even, flags = even[1:], flags[:, 1:]
+        out_p.append(even)
+        out_d.append(flags)
+        i = j
+    return np.vstack(out_p), np.concatenate(out_d, axis=1)
+
+
 def build_initial_path(
     mission: Mission,
     channel: Channel,
@@ -268,7 +314,7 @@ def build_initial_path(
 
     if avoid_obstacles and mission.obstacles:
         pts = correct_path(pts, mission, obstacle_step_m)
-        pts, dwell = _subdivide(pts, dwell, v_max * slot)
+        pts, dwell = _retime(pts, dwell, v_max * slot, mission)
         pts, dwell = _make_up_dwell(pts, dwell, corridors, needed, h, channel.sensor_pos[:, :2])
     return InitialPath(
         t0_s=float(state.t_s),

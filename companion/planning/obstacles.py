@@ -258,6 +258,7 @@ def correct_path(points: ArrayLike, mission: Mission, step_m: float = 1.0) -> Fl
     last = pts.shape[0] - 1
     tangent = np.zeros_like(pts)
     tangent[1:-1] = pts[2:] - pts[:-2]
+    original = pts.copy()
     for _ in range(MAX_ROUNDS):
         blocked: NDArray[np.bool_] = np.asarray(_blocked(pts[:-1], pts[1:], obs).any(axis=1))  # per segment
         if not blocked.any():
@@ -281,4 +282,51 @@ def correct_path(points: ArrayLike, mission: Mission, step_m: float = 1.0) -> Fl
             if m >= 0:
                 pts[i] = _push(pts[i + 1], pts[i], pts[i - 1], tangent[i], m, obs, step_m, max_shift)
                 touched[i] = True
+    if not _blocked(pts[:-1], pts[1:], obs).any():
+        pts = _smooth(pts, original, tangent, obs)
+    return pts
+
+
+# Sweeps of the smoothing after the correction, and the fractions tried per move.
+SMOOTH_SWEEPS = 8
+SMOOTH_STEPS = (0.5, 0.25)
+
+
+def _smooth(
+    pts: FloatArray, original: FloatArray, tangent: FloatArray, obs: tuple[FloatArray, FloatArray, FloatArray]
+) -> FloatArray:
+    """Pull moved points (and their neighbours) sideways towards the midpoint of their neighbours.
+
+    The step search overshoots where a segment starts next to an obstacle (it must
+    swing wide to clear it); moving a point part of the way to its neighbours'
+    midpoint is accepted only when both of its segments stay clear, so the path
+    stays valid while the detour shortens. Red-black order: odd and even points
+    alternate, so each vectorised half-sweep moves points whose neighbours are fixed.
+    Heights are kept.
+    """
+    last = pts.shape[0] - 1
+    moved = np.flatnonzero(np.any(pts != original, axis=1))
+    if moved.size == 0:
+        return pts
+    sel = np.unique(np.clip(np.concatenate([moved - 1, moved, moved + 1]), 1, last - 1))
+    for _ in range(SMOOTH_SWEEPS):
+        for parity in (0, 1):
+            idx = sel[sel % 2 == parity]
+            if idx.size == 0:
+                continue
+            pending = np.ones(idx.size, dtype=bool)
+            for w in SMOOTH_STEPS:
+                i = idx[pending]
+                if i.size == 0:
+                    break
+                step = 0.5 * (pts[i - 1] + pts[i + 1]) - pts[i]
+                # Sideways only (normal to the original path): the slot timing along it stays.
+                t = tangent[i, :2]
+                tn = np.maximum(np.einsum("ij,ij->i", t, t), 1e-18)
+                step[:, :2] -= (np.einsum("ij,ij->i", step[:, :2], t) / tn)[:, None] * t
+                q = pts[i] + w * step
+                q[:, 2] = pts[i, 2]
+                ok = ~_blocked(pts[i - 1], q, obs).any(axis=1) & ~_blocked(q, pts[i + 1], obs).any(axis=1)
+                pts[i[ok]] = q[ok]
+                pending[np.flatnonzero(pending)[ok]] = False
     return pts
