@@ -82,7 +82,7 @@ def test_zero_data_is_close_to_the_minimum_time_flight() -> None:
     assert not straight.dwell.any() and straight.order == ()
     around = build_initial_path(m, ch, state, jam, [0.0])
     # The tower blocks the straight line; flying around it costs a few slots only.
-    assert around.n_slots * around.slot_s <= 1.4 * t_min + 2 * around.slot_s
+    assert around.n_slots * around.slot_s <= 1.3 * t_min + 2 * around.slot_s
     _check_common(m, ch, jam, around, state)
 
 
