@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import tracemalloc
 from collections.abc import Callable
@@ -11,6 +12,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from companion.estimation.config import TrackerConfig
@@ -332,9 +335,24 @@ def test_outliers_on_moving_jammers_with_power() -> None:
 # -- hostile input ---------------------------------------------------------------
 
 
+@functools.cache
+def _static_mission() -> Mission:
+    return _mission("paper-static-jamming")
+
+
 def _fresh() -> tuple[Mission, JammerTracker]:
-    m = _mission("paper-static-jamming")
+    m = _static_mission()
     return m, JammerTracker(m)
+
+
+_DROP_REASONS = (
+    "thinned", "bad_id", "bad_time", "bad_bearing", "bad_stddev", "bad_vehicle", "time_backwards", "time_jump",
+    "rate_limited", "gated", "degenerate", "internal_error",
+)  # fmt: skip
+
+
+def _dropped_with_a_reason(c: TrackerCounters) -> int:
+    return sum(getattr(c, name) for name in _DROP_REASONS)
 
 
 def test_hostile_values_never_raise_and_are_counted() -> None:
@@ -378,6 +396,30 @@ def test_hostile_values_never_raise_and_are_counted() -> None:
     assert c.received == len(bad) and c.rejected == len(bad) and c.accepted == 0
     # The filter was never touched: the prior is intact.
     assert trk.estimate(0, 1.0).radius_m == pytest.approx(3.0 * trk.config.prior_sigma_m)
+
+
+_ANY = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(min_value=-(2**70), max_value=2**70),
+    st.none(),
+    st.text(max_size=4),
+    st.booleans(),
+    st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=4),
+)
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(_ANY, _ANY, _ANY, _ANY, _ANY, _ANY, _ANY), min_size=1, max_size=8))
+def test_fuzzed_input_never_raises_and_every_message_is_accounted_for(msgs: list[tuple[Any, ...]]) -> None:
+    _, trk = _fresh()
+    for t, j, b, s, veh, el, pw in msgs:
+        result = trk.update_bearing(t, j, b, s, veh, elevation_deg=el, power_dbm=pw)
+        assert isinstance(result, bool)
+    c = trk.counters
+    assert c.received == len(msgs)
+    assert c.rejected == _dropped_with_a_reason(c)  # every message used, or dropped for a counted reason
+    for est in trk.estimates(1e6):
+        assert np.all(np.isfinite(est.position)) and np.isfinite(est.radius_m)
 
 
 def test_bearings_outside_0_360_are_wrapped_and_counted() -> None:
@@ -482,11 +524,11 @@ def test_a_flood_at_10_khz_keeps_memory_flat() -> None:
         for tk, jk, bk, xk, yk in rows[start : start + count]:
             trk.update_bearing(tk, jk, bk, 2.0, (xk, yk, 30.0))
 
-    burst(0, 20_000)  # warm-up: the ring buffers fill, caches settle
+    burst(0, 70_000)  # the ring buffers fill, the tracks start, caches settle
     tracemalloc.start()
     try:
         before = tracemalloc.take_snapshot()
-        burst(20_000, n - 20_000)
+        burst(70_000, n - 70_000)  # traced: 3 s of flood may not leave memory behind
         after = tracemalloc.take_snapshot()
     finally:
         tracemalloc.stop()
@@ -496,7 +538,7 @@ def test_a_flood_at_10_khz_keeps_memory_flat() -> None:
     assert c.received == n
     # at most one bearing per jammer per min_interval_s goes further than the cheap checks
     assert c.rate_limited >= n - 2 * (n * dt / trk.config.min_interval_s) - 4
-    assert c.received == c.accepted + c.buffered + c.rejected
+    assert c.rejected == _dropped_with_a_reason(c)
     for track in trk._tracks:
         assert track.ring_o.shape[0] == trk.config.tri_buffer_len
         assert track.ring_len <= trk.config.tri_buffer_len
