@@ -7,6 +7,7 @@ the package only sees our own types, which also gives tests a seam.
 
 from __future__ import annotations
 
+import asyncio
 import ssl
 from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager, contextmanager, suppress
@@ -58,6 +59,19 @@ def _translated(settings: MqttSettings) -> Iterator[None]:
         raise GroundLinkError(_describe(exc, settings)) from exc
 
 
+def _reraise_lost_cancel() -> None:
+    """Re-raise a cancellation that aiomqtt's ``asyncio.wait_for`` swallowed.
+
+    On Python 3.11, ``wait_for`` returns normally when its inner future completes
+    in the same loop iteration as the cancellation (CPython gh-86296), and the
+    task would carry on as if never cancelled — a ``TaskGroup`` then waits for it
+    forever. The task's pending cancel count still tells.
+    """
+    task = asyncio.current_task()
+    if task is not None and task.cancelling():
+        raise asyncio.CancelledError
+
+
 class MqttSession:
     """A connected client. Only obtained from :func:`open_session`."""
 
@@ -69,6 +83,7 @@ class MqttSession:
         """Subscribe; raises GroundLinkError if the broker refuses (e.g. its ACL denies the topic)."""
         with _translated(self._settings):
             granted = await self._client.subscribe(topic, qos=qos)
+        _reraise_lost_cancel()
         for code in granted:
             value = code.value if isinstance(code, ReasonCode) else code
             if value >= 0x80:
@@ -78,6 +93,7 @@ class MqttSession:
     async def publish(self, topic: str, payload: bytes, *, qos: int = 0, retain: bool = False) -> None:
         with _translated(self._settings):
             await self._client.publish(topic, payload, qos=qos, retain=retain)
+        _reraise_lost_cancel()
 
     async def messages(self) -> AsyncIterator[Incoming]:
         """Messages from the subscriptions; raises GroundLinkError when the connection drops."""

@@ -1,11 +1,12 @@
 """The companion side of the ground link: :class:`GroundLink`.
 
 An async context manager owning one supervisor task. While connected it runs a
-``TaskGroup`` of three named tasks: *receive* (mission and command messages →
-:class:`~companion.ground.dispatch.Dispatcher`), *status* (the retained status at
-``status_hz``) and *outbox* (acks and events, QoS 1). When the broker goes away
-the group ends with :class:`~companion.errors.GroundLinkError` and the supervisor
-reconnects after a jittered, capped backoff.
+``TaskGroup``: *status* (the retained status at ``status_hz``) and *outbox*
+(acks and events, QoS 1) as named tasks, and *receive* (mission and command
+messages → :class:`~companion.ground.dispatch.Dispatcher`) in the group's body.
+When the broker goes away the group ends with
+:class:`~companion.errors.GroundLinkError` and the supervisor reconnects after a
+jittered, capped backoff.
 
 The flight never waits on the broker: :meth:`GroundLink.publish_event` only
 appends to a bounded buffer (oldest dropped, drops counted and reported after
@@ -236,9 +237,12 @@ class GroundLink:
             self._dropped_unreported = 0
         try:
             async with asyncio.TaskGroup() as tg:
-                tg.create_task(self._receive(session), name="ground-link:receive")
                 tg.create_task(self._send_status(session), name="ground-link:status")
                 tg.create_task(self._flush(session), name="ground-link:outbox")
+                # Receive in the group's body, not as a third task: on Python 3.11 a task failing after
+                # the body has finished leaks a cancel request on this task (fixed in 3.12), which would
+                # then cancel the next connection attempt.
+                await self._receive(session)
         except ExceptionGroup as eg:
             raise _single(eg) from None
         finally:

@@ -84,7 +84,7 @@ async def eventually(predicate: Any, timeout_s: float = 10.0) -> None:
 
 
 async def send(b: Broker, topic: str, payloads: list[bytes]) -> None:
-    async with aiomqtt.Client(b.host, b.port) as client:
+    async with asyncio.timeout(20), aiomqtt.Client(b.host, b.port) as client:
         for p in payloads:
             await client.publish(topic, p, qos=1)
 
@@ -92,19 +92,21 @@ async def send(b: Broker, topic: str, payloads: list[bytes]) -> None:
 async def test_upload_start_status_until_done(broker: Broker) -> None:  # noqa: F811
     link_box: list[GroundLink] = []
     flight = FakeFlight(steps=STEPS, emit=lambda text: link_box[0].publish_event(text, kind="phase"))
-    async with observing(broker) as obs, GroundLink(settings(broker), flight, status_hz=20.0) as link:
-        link_box.append(link)
-        await link.wait_connected()
-        code, ack = await upload(settings(broker), MISSION, timeout_s=10)
-        assert (code, ack) == (0, {"accepted": True, "name": "paper-dynamic-jamming", "errors": []})
-        assert flight.mission is not None and flight.mission.name == "paper-dynamic-jamming"
+    async with observing(broker) as obs:
+        async with GroundLink(settings(broker), flight, status_hz=20.0) as link:
+            link_box.append(link)
+            await asyncio.wait_for(link.wait_connected(), 10)
+            code, ack = await upload(settings(broker), MISSION, timeout_s=10)
+            assert (code, ack) == (0, {"accepted": True, "name": "paper-dynamic-jamming", "errors": []})
+            assert flight.mission is not None and flight.mission.name == "paper-dynamic-jamming"
 
-        flying = asyncio.create_task(fly(flight))
-        await send(broker, TOPICS.command, [json.dumps({"command": "start"}).encode()])
-        await obs.until(lambda: "command start accepted" in obs.events("command"))
-        flight.allow_landing()
-        await asyncio.wait_for(flying, 20)
-        await obs.until(lambda: any(s["phase"] == "DONE" for s in obs.of("status")))
+            flying = asyncio.create_task(fly(flight))
+            await send(broker, TOPICS.command, [json.dumps({"command": "start"}).encode()])
+            await obs.until(lambda: "command start accepted" in obs.events("command"))
+            flight.allow_landing()
+            await asyncio.wait_for(flying, 20)
+            await obs.until(lambda: any(s["phase"] == "DONE" for s in obs.of("status")))
+        await obs.until(lambda: obs.of("online")[-1] == {"online": False})  # said goodbye on close
 
     statuses = obs.of("status")
     seqs = [s["seq"] for s in statuses]
@@ -118,7 +120,6 @@ async def test_upload_start_status_until_done(broker: Broker) -> None:  # noqa: 
         (s.id, 1000 * STEPS * (i + 1), s.data_bits) for i, s in enumerate(mission.sensors)]
     assert [j["id"] for j in last["jammers"]] == [j.id for j in mission.jammers]
     assert "phase DONE at step 40" in obs.events("phase")
-    assert obs.of("online")[-1] == {"online": False}  # said goodbye on close
     assert flight.outcome() == reference_outcome(mission, steps=STEPS)
 
     # status is retained: a ground station arriving late still gets the last one
@@ -175,7 +176,7 @@ async def test_fifty_bad_payloads_during_flight_change_nothing(broker: Broker) -
     flight = FakeFlight(steps=STEPS)
     assert flight.offer_mission(mission) is None
     async with observing(broker) as obs, GroundLink(settings(broker), flight, status_hz=20.0) as link:
-        await link.wait_connected()
+        await asyncio.wait_for(link.wait_connected(), 10)
         flying = asyncio.create_task(fly(flight))
         await send(broker, TOPICS.command, [b'{"command": "start"}'])
         await obs.until(lambda: "command start accepted" in obs.events("command"))
@@ -213,7 +214,7 @@ async def test_broker_restart_mid_flight(broker: Broker) -> None:  # noqa: F811
     async with (observing(broker, identifier="restart-observer", clean=False) as obs,
                 GroundLink(settings(broker), flight, status_hz=20.0) as link):
         link_box.append(link)
-        await link.wait_connected()
+        await asyncio.wait_for(link.wait_connected(), 10)
         flying = asyncio.create_task(fly(flight))
         await send(broker, TOPICS.command, [b'{"command": "start"}'])
         await obs.until(lambda: "command start accepted" in obs.events("command"))
@@ -234,11 +235,13 @@ async def test_broker_restart_mid_flight(broker: Broker) -> None:  # noqa: F811
 
     async with observing(broker, identifier="restart-observer", clean=False) as obs2:
         await obs2.until(lambda: any("phase DONE" in t for t in obs2.events("phase")))
-    # nothing the flight said was lost: what the observer did not see live, the broker kept for it
-    phase_events = obs.events("phase") + obs2.events("phase")
-    assert [t for t in phase_events if t.startswith("waypoint")] == [
-        f"waypoint {k} reached" for k in range(10, STEPS + 1, 10)]
-    assert any("reconnected" in t for t in obs2.events("link"))
+    # Nothing the flight said was lost: what the observer did not see live, the broker kept for it.
+    # QoS 1 is at-least-once, so an event in flight at the outage may arrive twice; seq tells.
+    events = {e["seq"]: e for e in obs.of("events") + obs2.of("events")}
+    assert sorted(events) == list(range(1, max(events) + 1))
+    texts = [events[k]["text"] for k in sorted(events)]
+    assert [t for t in texts if t.startswith("waypoint")] == [f"waypoint {k} reached" for k in range(10, STEPS + 1, 10)]
+    assert any("reconnected" in t for t in texts)
     assert flight.outcome() == reference_outcome(mission, steps=STEPS)
     assert link.stats.connections == 2 and link.stats.dropped == 0
 
@@ -249,7 +252,7 @@ async def test_upload_refused_while_flying_exits_2(broker: Broker) -> None:  # n
     assert flight.offer_mission(mission) is None
     assert flight.command(Command.START) is None
     async with GroundLink(settings(broker), flight) as link:
-        await link.wait_connected()
+        await asyncio.wait_for(link.wait_connected(), 10)
         code, ack = await upload(settings(broker), MISSION, timeout_s=10)
     assert code == 2 and ack["accepted"] is False and ack["name"] == mission.name
     assert any(e.startswith("mission: vehicle is flying") for e in ack["errors"]), ack
@@ -273,7 +276,7 @@ async def test_watch_prints_status_events_and_acks(broker: Broker) -> None:  # n
     flight = FakeFlight(steps=STEPS)
     out = io.StringIO()
     async with GroundLink(settings(broker), flight, status_hz=20.0) as link:
-        await link.wait_connected()
+        await asyncio.wait_for(link.wait_connected(), 10)
         watcher = asyncio.create_task(watch(settings(broker, vehicle=None), out=out, duration_s=30))
         async with open_session(settings(broker), client_id="probe") as probe:
             # wait until the watcher sees the retained status, i.e. it is subscribed
