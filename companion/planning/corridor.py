@@ -313,10 +313,6 @@ def find_corridor(
     d_max = channel.d_max(k)
     if h >= d_max:
         return Unservable(k, sensor_id, f"out of range at h = {h:g} m: d_max = {d_max:.0f} m")
-    sinr0 = float(worst_case_sinr(channel, k, [[sn_xy[0], sn_xy[1], h]], jam, rad)[0])
-    if sinr0 < thr:
-        return Unservable(k, sensor_id, _unservable_reason(channel, k, sn_xy, jam, rad, h, sinr0, ids))
-
     # Ray directions: uniform plus one towards every jammer (their critical points p_{j,k}).
     angles = 2.0 * math.pi * np.arange(n_directions) / n_directions
     jam_dir = jam[:, :2] - sn_xy
@@ -340,7 +336,13 @@ def find_corridor(
     n_steps = radii.shape[1]
     xy = sn_xy + radii[..., None] * u[:, None, :]
     pts = np.concatenate([xy.reshape(-1, 2), np.full((n_dir * n_steps, 1), h)], axis=1)
-    good = (worst_case_sinr(channel, k, pts, jam, rad) >= thr).reshape(n_dir, n_steps)
+    # The SN's own projection rides along as the last point: it must meet r_th itself.
+    pts = np.vstack([pts, [sn_xy[0], sn_xy[1], h]])
+    sinr_all = worst_case_sinr(channel, k, pts, jam, rad)
+    sinr0 = float(sinr_all[-1])
+    if sinr0 < thr:
+        return Unservable(k, sensor_id, _unservable_reason(channel, k, sn_xy, jam, rad, h, sinr0, ids))
+    good = (sinr_all[:-1] >= thr).reshape(n_dir, n_steps)
     limited: NDArray[np.bool_] = np.asarray(~good.all(axis=1))
     first_bad = np.argmax(~good, axis=1)
     rows = np.arange(n_dir)
@@ -387,6 +389,9 @@ def find_corridor(
     ring, ring_owner = _rings(jam[near, :2], rad[near])
     ring_owner = np.flatnonzero(near)[ring_owner]
     if ring.shape[0]:
+        lo_xy, hi_xy = poly.min(axis=0), poly.max(axis=0)
+        boxed = np.flatnonzero(np.all((ring >= lo_xy) & (ring <= hi_xy), axis=1))
+        ring, ring_owner = ring[boxed], ring_owner[boxed]
         in_poly = _inside(poly, ring)
         if in_poly.any():
             p_ring = np.column_stack([ring[in_poly], np.full(int(in_poly.sum()), h)])
