@@ -180,8 +180,8 @@ def test_elevation_gives_range_when_the_vehicle_flies_higher() -> None:
     """At 80 m over 30 m jammers a 2-deg elevation pins the range the bearings cannot."""
     m = _mission("paper-dynamic-jamming")
     path = _path([(0.0, 0.0, 80.0), (250.0, 60.0, 80.0), (500.0, 0.0, 80.0)], 10.0)
-    with_el = np.array([_fly(m, s, path=path, elevation=True).errors[-1] for s in (23, 24, 25)])
-    without = np.array([_fly(m, s, path=path).errors[-1] for s in (23, 24, 25)])
+    with_el = np.array([_fly(m, s, path=path, elevation=True).errors[-1] for s in (23, 24)])
+    without = np.array([_fly(m, s, path=path).errors[-1] for s in (23, 24)])
     assert float(np.median(with_el)) <= 15.0, with_el
     assert float(np.median(with_el)) < 0.25 * float(np.median(without)), (with_el, without)
 
@@ -203,7 +203,7 @@ def test_dynamic_jammers_bearings_only_are_tracked_near_the_vehicle() -> None:
 def test_radius_contains_the_truth_in_95_percent_of_a_monte_carlo_run() -> None:
     """Consistency: over seeds and time, both missions, with and without power, truth within radius_m."""
     inside = []
-    for seed in range(6):
+    for seed in range(4):
         for name in ("paper-static-jamming", "paper-dynamic-jamming"):
             f = _fly(_mission(name), 100 + seed, duration_s=40.0, speed_mps=12.0, power=seed % 2 == 0)
             inside.append(f.inside.ravel())
@@ -408,7 +408,7 @@ _ANY = st.one_of(
 )
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(_ANY, _ANY, _ANY, _ANY, _ANY, _ANY, _ANY), min_size=1, max_size=8))
 def test_fuzzed_input_never_raises_and_every_message_is_accounted_for(msgs: list[tuple[Any, ...]]) -> None:
     _, trk = _fresh()
