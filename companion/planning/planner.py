@@ -27,7 +27,7 @@ from companion.errors import PlanningError, SolverFailed
 from companion.mission import Mission
 from companion.planning.channel import Channel
 from companion.planning.check import check_trajectory
-from companion.planning.sca import ScaConfig, ScaOutcome, ScaProblem, SubproblemSolver, run_sca
+from companion.planning.sca import ScaConfig, ScaOutcome, ScaProblem, SubproblemSolver, run_sca, update_masks
 from companion.planning.sca_fast import Backend, FastSubproblemSolver
 from companion.planning.sca_reference import ReferenceSolver
 from companion.planning.types import (
@@ -60,6 +60,10 @@ TRANSIT_STRETCH = 1.08
 EXTRA_SLOTS = 2
 # Growth of N when the subproblem cannot reach the goal in time.
 RETRY_GROWTH = 1.15
+# Horizon compression: only when the plan collects this much more than required; trials.
+COMPRESS_MIN_SURPLUS = 1.1
+COMPRESS_TRIALS = 3
+COMPRESS_MAX_ITERS = 5  # SCA iterations per trial (warm from the resampled solution)
 # Fewest slots of a plan: enough to stop from v with a_max, plus margin.
 MIN_SLOTS = 3
 
@@ -229,22 +233,29 @@ def plan_from_state(
     )
     corridors = init.corridors
     unserv = _unservable(corridors)
-    n_slots = _initial_horizon(init, state, mission)
-    if warm is not None and warm.n_slots >= MIN_SLOTS:
-        n_slots = max(n_slots, warm.n_slots) if warm.n_slots < n_slots * 1.5 else n_slots
+    n_init = _initial_horizon(init, state, mission)
+    use_warm = warm is not None and warm.n_slots >= MIN_SLOTS
+    n_slots = warm.n_slots if warm is not None and use_warm else n_init
     clearance_scale = 1.0
     last_reasons: tuple[str, ...] = ()
     total_iters = 0
     outcome: ScaOutcome | None = None
     feasible_result: PlanResult | None = None
     for attempt in range(retries + 1):
-        p_init, kappa = _stretch(init, n_slots)
-        if warm is not None and attempt == 0 and warm.n_slots >= MIN_SLOTS:
-            p_init = _resample(warm.p, n_slots)
+        warm_now = warm is not None and use_warm and attempt == 0
+        kappa: NDArray[np.bool_] | None
+        if warm is not None and warm_now:
+            p_init, kappa = warm.p.copy(), None
+        else:
+            n_slots = max(n_slots, n_init)
+            p_init, kappa = _stretch(init, n_slots)
         jam_slots = _per_slot_jammers(ctx, p_init)
         problem = ScaProblem.build(
             mission, ctx.channel, state, n_slots, jam_slots, bits, config=config, clearance_scale=clearance_scale
         )
+        if kappa is None:
+            # Warm start: the data slots are where the shifted plan already collects.
+            kappa, _, _ = update_masks(problem, p_init, None, None)
         sub = _sub(problem, solver, cache)
         try:
             outcome = run_sca(problem, p_init, kappa, sub, max_iters=iters_cap, tol=mission.planner.sca_tol)
@@ -287,7 +298,7 @@ def plan_from_state(
         if not any(x in " ".join(reasons) for x in ("obstacle", "goal", "rest", "bits")):
             break  # nothing a retry would change
     if feasible_result is not None:
-        if compress and not np.any(bits > 0):
+        if compress:
             return _compress(
                 ctx,
                 state,
@@ -323,55 +334,80 @@ def _compress(
     t_start: float,
     clock: Callable[[], float],
 ) -> PlanResult:
-    """With no data left to collect, fly the planned path in (near) minimum time.
+    """Shorten the horizon of a feasible plan towards minimum time (P0 also minimises over N).
 
-    The horizon of the initial path follows its own, longer polyline; the
-    optimised path is shorter, so N is reduced to the trapezoidal minimum time
-    along it (at the polytope's speed and acceleration) and re-solved from the
-    resampled solution. The shorter plan is kept only if it passes the check.
+    The initial path's horizon is generous: its polyline is longer than the
+    optimised path, and its dwell assumes collection at r_th (Q/(r_th δ) slots)
+    where the rate near the SN is several times r_th. The lower bound is the
+    trapezoidal minimum time along the optimised path (at the polytope's speed
+    and acceleration); with data to collect, the first guess shrinks the
+    non-transit slots by the surplus of collected over required bits. Each trial
+    re-solves from the resampled solution and is kept only if it passes the
+    exact check; a few bisection steps at most.
     """
     from companion.planning.initial_path import min_time_s
 
     mission = ctx.mission
+    slot = mission.planner.slot_s
     tr = result.trajectory
     length = float(np.sum(np.linalg.norm(np.diff(tr.p, axis=0), axis=1)))
     probe = ScaProblem.build(mission, ctx.channel, state, tr.n_slots, ctx.jammers_xyh, bits, config=config)
     v0 = float(np.linalg.norm(state.v))
     t_min = min_time_s(length, probe.v_h_lim, probe.a_h_lim, v0=min(v0, probe.v_h_lim))
-    n_target = max(MIN_SLOTS, math.ceil(t_min / mission.planner.slot_s) + 1)
+    lower = max(MIN_SLOTS, math.ceil(t_min / slot) + 1)
+    need = bits > 0
+    if np.any(need):
+        got = np.array([s.bits_collected for s in result.sensors])
+        ratio = float(np.min(got[need] / bits[need]))
+        if ratio < COMPRESS_MIN_SURPLUS:
+            return result
+        guess = lower + math.ceil((tr.n_slots - lower) * COMPRESS_MIN_SURPLUS / ratio)
+    else:
+        guess = lower
     best = result
     total = result.stats.iterations
-    for _ in range(3):
-        if n_target >= best.trajectory.n_slots:
+    lo, hi = lower - 1, tr.n_slots  # infeasible below lo+1 is unknown; hi is feasible
+    n_try = guess
+    for _ in range(COMPRESS_TRIALS):
+        if not lo < n_try < hi:
             break
-        p_init = _resample(best.trajectory.p, n_target)
+        p_init = _resample(best.trajectory.p, n_try)
         jam_slots = _per_slot_jammers(ctx, p_init)
-        problem = ScaProblem.build(mission, ctx.channel, state, n_target, jam_slots, bits, config=config)
-        kappa = np.zeros((problem.n_sensors, n_target + 1), dtype=bool)
+        problem = ScaProblem.build(mission, ctx.channel, state, n_try, jam_slots, bits, config=config)
+        kappa, _, _ = update_masks(problem, p_init, None, None)
+        ok = False
         try:
-            out = run_sca(problem, p_init, kappa, sub_for(problem), max_iters=iters_cap, tol=mission.planner.sca_tol)
+            out = run_sca(
+                problem,
+                p_init,
+                kappa,
+                sub_for(problem),
+                max_iters=min(iters_cap, COMPRESS_MAX_ITERS),
+                tol=mission.planner.sca_tol,
+            )
         except SolverFailed:
-            n_target += 1
-            continue
-        total += out.iterations
-        sol = out.solution
-        traj = _trajectory(state.t_s, problem.slot_s, sol.p, sol.v, sol.a, sol.j)
-        ok, _reasons, sensors, clear = check_trajectory(
-            mission, ctx.channel, traj, jam_slots, bits, start=state, unservable=unserv
-        )
-        if not ok:
-            n_target += 1
-            continue
-        status: StatusName = "converged" if out.converged else "max_iters"
-        best = replace(
-            result,
-            trajectory=traj,
-            sensors=sensors,
-            min_clearance_m=clear,
-            stats=replace(result.stats, iterations=total, status=status, objective=sol.effort),
-            notes=ctx.notes + out.slacks_active,
-        )
-        break
+            out = None
+        if out is not None:
+            total += out.iterations
+            sol = out.solution
+            traj = _trajectory(state.t_s, slot, sol.p, sol.v, sol.a, sol.j)
+            ok, _reasons, sensors, clear = check_trajectory(
+                mission, ctx.channel, traj, jam_slots, bits, start=state, unservable=unserv
+            )
+        if ok and out is not None:
+            status: StatusName = "converged" if out.converged else "max_iters"
+            best = replace(
+                result,
+                trajectory=traj,
+                sensors=sensors,
+                min_clearance_m=clear,
+                stats=replace(result.stats, status=status, objective=out.solution.effort),
+                notes=ctx.notes + out.slacks_active,
+            )
+            hi = n_try
+        else:
+            lo = n_try
+        n_try = (lo + hi) // 2 if ok or np.any(need) else n_try + 1
     return replace(best, stats=replace(best.stats, ms=(clock() - t_start) * 1e3, iterations=total))
 
 
@@ -427,6 +463,7 @@ def plan_mission(
     jammers: list[JammerEstimate] | None = None,
     solver: str = "fast",
     builder: InitialPathBuilder | None = None,
+    compress: bool = True,
     clock: Callable[[], float] = time.perf_counter,
 ) -> PlanResult:
     """The offline global plan from ``mission.start`` at rest (spec §3 ``companion plan``).
@@ -434,6 +471,8 @@ def plan_mission(
     Jammers: ``jammers`` if given, else their positions at ``t0_s`` (truth from
     ``mission.sim``, else ``prior``; unknown ones are absent, with a note).
     ``solver`` is "fast" (sparse, PIQP) or "reference" (CVXPY + Clarabel).
+    ``compress`` shortens the initial path's generous horizon towards minimum
+    time (see :func:`_compress`); without it N is the initial path's.
     Infeasibility is reported in the result (``feasible=False``, ``reasons``).
     """
     if initializer == "astar":
@@ -445,7 +484,7 @@ def plan_mission(
     ctx = context_for(mission, jammers, t0_s=t0_s, initializer=initializer)
     bits = np.array([s.data_bits for s in mission.sensors], dtype=float)
     state = VehicleState.at_rest(mission.start, t_s=t0_s)
-    return plan_from_state(ctx, state, bits, solver=solver, builder=builder, clock=clock)
+    return plan_from_state(ctx, state, bits, solver=solver, builder=builder, compress=compress, clock=clock)
 
 
 def context_for(

@@ -106,6 +106,7 @@ class Replanner:
                 warm=warm,
                 max_iters=self.warm_max_iters if warm is not None else None,
                 retries=1 if warm is not None else 2,
+                compress=warm is None,
                 clock=self.clock,
             )
         except (PlanningError, ValueError, ArithmeticError) as exc:

@@ -374,6 +374,8 @@ class FastSubproblemSolver:
             solver = piqp.SparseSolver()
             solver.settings.verbose = False
             solver.settings.compute_timings = False
+            # Only numbers change between updates: keep the equilibration of the first setup.
+            solver.settings.preconditioner_reuse_on_update = True
             solver.setup(self.P, num["c"], self.A_eq, self.b_eq, self.G, num["hl"], num["hu"], num["xl"], num["xu"])
             self._solver = solver
         else:

@@ -26,7 +26,8 @@ def plans() -> dict[str, tuple[Mission, PlanResult]]:
     out = {}
     for name in sorted({*PAPER, *SWEEP}):
         m = load_mission(MISSION_DIR / f"{name}.json")
-        out[name] = (m, plan_mission(m))
+        # Horizon compression only where a test needs it (Q = 0 timing); it has its own test.
+        out[name] = (m, plan_mission(m, compress=name == "paper-data-0"))
     return out
 
 
@@ -144,3 +145,12 @@ def test_unservable_sensor_is_infeasible_with_reason() -> None:
     assert res.reasons and any("sn1" in r for r in res.reasons)
     assert res.sensors[0].bits_collected < m.sensors[0].data_bits
     assert not math.isnan(res.stats.ms)
+
+
+def test_compression_shortens_the_mission_and_stays_feasible(plans: dict[str, tuple[Mission, PlanResult]]) -> None:
+    m, long_plan = plans["paper-dynamic-jamming"]
+    short = plan_mission(m, compress=True)
+    assert short.feasible, short.reasons
+    assert short.trajectory.n_slots < 0.8 * long_plan.trajectory.n_slots
+    assert short.sensors[0].bits_collected >= m.sensors[0].data_bits
+    assert short.min_clearance_m >= 0.0

@@ -1,0 +1,293 @@
+"""Planner benchmark: ``python -m bench.planner [--runs N] [--quick]``.
+
+Measures on missions/paper-dynamic-jamming.json (median and p95 over the runs):
+(a) a cold plan (``plan_mission``), (b) a warm replan (one receding-horizon step
+from the previous solution), (c) one SCA subproblem, fast path vs the CVXPY
+reference, (d) one B-spline setpoint evaluation; where the time of a warm
+replan goes; and a scaling table of one fast subproblem over N, SNs and
+obstacles on synthetic missions (seeded). Prints a table and writes
+bench/results/planner.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.errors import SolverFailed
+from companion.mission import Mission, load_mission, parse_mission
+from companion.motion import mission_jammers_at
+from companion.planning.bspline import UniformBSpline
+from companion.planning.check import check_trajectory
+from companion.planning.initial_path import build_initial_path
+from companion.planning.planner import (
+    _initial_horizon,
+    _per_slot_jammers,
+    _stretch,
+    context_for,
+    plan_mission,
+)
+from companion.planning.replanner import Replanner
+from companion.planning.sca import Linearization, ScaProblem, linearize, update_masks
+from companion.planning.sca_fast import FastSubproblemSolver
+from companion.planning.sca_reference import ReferenceSolver
+from companion.planning.types import JammerEstimate, PlanResult, VehicleState
+
+ROOT = Path(__file__).resolve().parent.parent
+MISSION = ROOT / "missions" / "paper-dynamic-jamming.json"
+OUT = ROOT / "bench" / "results" / "planner.json"
+TARGETS = {"warm_replan_ms": 3.0, "cold_plan_ms": 100.0, "fast_vs_cvxpy": 20.0}
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def timed(fn: Callable[[], Any], runs: int, clock: Callable[[], float] = time.perf_counter) -> dict[str, float]:
+    samples = []
+    for _ in range(runs):
+        t0 = clock()
+        fn()
+        samples.append((clock() - t0) * 1e3)
+    arr = np.asarray(samples)
+    return {"median_ms": float(np.median(arr)), "p95_ms": float(np.percentile(arr, 95)), "runs": runs}
+
+
+def estimates(m: Mission, t_s: float, radius_m: float = 5.0) -> list[JammerEstimate]:
+    return [
+        JammerEstimate(index=i, position=np.array(p, dtype=float), height_m=m.jammers[i].height_m, radius_m=radius_m)
+        for i, p in enumerate(mission_jammers_at(m, t_s))
+        if p is not None
+    ]
+
+
+def first_subproblem(m: Mission) -> tuple[ScaProblem, Linearization]:
+    ctx = context_for(m, None)
+    state = VehicleState.at_rest(m.start)
+    bits = np.array([s.data_bits for s in m.sensors], dtype=float)
+    init = build_initial_path(m, ctx.channel, state, ctx.jammers_xyh, bits)
+    n = _initial_horizon(init, state, m)
+    p, kappa = _stretch(init, n)
+    problem = ScaProblem.build(m, ctx.channel, state, n, _per_slot_jammers(ctx, p), bits)
+    _, lxy, lz = update_masks(problem, p, None, None)
+    return problem, linearize(problem, p, kappa, lxy, lz, problem.config.prox_data)
+
+
+def warm_replan(m: Mission, runs: int) -> tuple[dict[str, float], dict[str, Any]]:
+    rp = Replanner(m)
+    bits = np.array([float(s.data_bits) for s in m.sensors])
+    cold = rp.replan(VehicleState.at_rest(m.start), estimates(m, 0.0), bits)
+    tr = cold.trajectory
+    state = VehicleState(t_s=float(tr.t_s[1]), p=tr.p[1], v=tr.v[1], a=tr.a[1])
+    jams = estimates(m, state.t_s)
+    results: list[PlanResult] = []
+
+    def step() -> None:
+        rp.last = cold  # every run is the same single step from the cold solution
+        results.append(rp.replan(state, jams, bits))
+
+    stats = timed(step, runs)
+    last = results[-1]
+    # Where the time of one warm replan goes.
+    ctx = context_for(m, jams, channel=rp.channel)
+    parts: dict[str, Any] = {
+        "initial_path_ms": timed(
+            lambda: build_initial_path(
+                m, ctx.channel, state, ctx.jammers_xyh, bits, jammer_radius_m=ctx.jammer_radius_m
+            ),
+            runs,
+        )["median_ms"],
+        "exact_check_ms": timed(lambda: check_trajectory(m, ctx.channel, last.trajectory, ctx.jammers_xyh, bits), runs)[
+            "median_ms"
+        ],
+        "sca_iterations": last.stats.iterations,
+        "feasible": last.feasible,
+        "horizon_slots": last.trajectory.n_slots,
+        "structure_builds": rp.cache.builds,
+    }
+    return stats, parts
+
+
+def bspline_eval(m: Mission, runs: int) -> dict[str, float]:
+    res = plan_mission(m)
+    tr = res.trajectory
+    spline = UniformBSpline.from_points(tr.p, 0.0, tr.slot_s, (tr.p[0], tr.v[0], tr.a[0]))
+    ts = np.linspace(0.0, spline.t_end_s, 1000)
+    per_call = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        for t in ts:
+            spline.evaluate(float(t))
+        per_call.append((time.perf_counter() - t0) * 1e3 / ts.size)
+    arr = np.asarray(per_call)
+    return {"median_ms": float(np.median(arr)), "p95_ms": float(np.percentile(arr, 95)), "runs": runs}
+
+
+def synthetic_mission(n_slots: int, n_sensors: int, n_obstacles: int, seed: int) -> Mission:
+    """A transit of about n_slots slots at ~20 m/s with SNs near the line and obstacles around it."""
+    rng = np.random.default_rng(seed)
+    length = 20.0 * n_slots
+    sensors = [
+        {
+            "id": f"sn{k}",
+            "position": [float(length * (k + 1) / (n_sensors + 1)), float(rng.uniform(-60, 60)), 0.0],
+            "tx_power_mw": 500.0,
+            "data_bits": 50000,
+        }
+        for k in range(n_sensors)
+    ]
+    obstacles: list[dict[str, Any]] = []
+    while len(obstacles) < n_obstacles:
+        x, y = float(rng.uniform(0.05, 0.95) * length), float(rng.uniform(-150, 150))
+        if abs(y) < 45.0:
+            continue  # keep the straight reference line itself clear
+        obstacles.append({"id": f"o{len(obstacles)}", "center": [x, y], "radius_m": 15.0, "height_m": 80.0})
+    base = load_mission(MISSION).model_dump(mode="json")
+    base.update(
+        name=f"synthetic-{n_slots}-{n_sensors}-{n_obstacles}",
+        goal=[length, 0.0, 30.0],
+        sensors=sensors,
+        obstacles=obstacles,
+        sim=None,
+    )
+    return parse_mission(base)
+
+
+def scaling(runs: int, sizes: tuple[int, ...], seed: int = 11) -> list[dict[str, Any]]:
+    rows = []
+    for n in sizes:
+        for k in (1, 4, 8):
+            for mo in (5, 20):
+                m = synthetic_mission(n, k, mo, seed)
+                ctx = context_for(m, None)
+                state = VehicleState.at_rest(m.start)
+                s = np.linspace(0.0, 1.0, n + 1)[:, None]
+                p = np.asarray(m.start) + s * (np.asarray(m.goal) - np.asarray(m.start))
+                bits = np.array([x.data_bits for x in m.sensors], dtype=float)
+                problem = ScaProblem.build(m, ctx.channel, state, n, ctx.jammers_xyh, bits)
+                kappa = np.zeros((k, n + 1), dtype=bool)
+                for i, sn in enumerate(m.sensors):
+                    kappa[i] = np.abs(p[:, 0] - sn.position[0]) < 60.0
+                kappa[:, 0] = False
+                _, lxy, lz = update_masks(problem, p, None, None)
+                lin = linearize(problem, p, kappa, lxy, lz, problem.config.prox_data)
+                t0 = time.perf_counter()
+                solver = FastSubproblemSolver(problem)
+                build_ms = (time.perf_counter() - t0) * 1e3
+                try:
+                    solver.solve(problem, lin)  # first solve includes the solver's setup
+                    stats = timed(partial(solver.solve, problem, lin), runs)
+                except SolverFailed as exc:
+                    rows.append(
+                        {
+                            "N": n,
+                            "sensors": k,
+                            "obstacles": mo,
+                            "build_ms": build_ms,
+                            "failed": str(exc),
+                            "variables": solver.layout.n_var,
+                            "rows": solver.n_rows + solver.n_eq,
+                        }
+                    )
+                    continue
+                rows.append(
+                    {
+                        "N": n,
+                        "sensors": k,
+                        "obstacles": mo,
+                        "build_ms": build_ms,
+                        "solve_median_ms": stats["median_ms"],
+                        "solve_p95_ms": stats["p95_ms"],
+                        "ipm_iterations": solver.last_iterations,
+                        "variables": solver.layout.n_var,
+                        "rows": solver.n_rows + solver.n_eq,
+                    }
+                )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=30)
+    ap.add_argument("--quick", action="store_true", help="fewer runs and a smaller scaling table")
+    args = ap.parse_args(argv)
+    runs = 5 if args.quick else max(args.runs, 1)
+    m = load_mission(MISSION)
+    cpu = cpu_model()
+    print(f"CPU: {cpu}")
+    cold = timed(lambda: plan_mission(m), runs)
+    warm, parts = warm_replan(m, runs)
+    problem, lin = first_subproblem(m)
+    fast_solver = FastSubproblemSolver(problem)
+    fast_solver.solve(problem, lin)
+    fast = timed(lambda: fast_solver.solve(problem, lin), runs)
+    ref = timed(lambda: ReferenceSolver().solve(problem, lin), runs)
+    spline = bspline_eval(m, runs)
+    sizes = (50, 100) if args.quick else (50, 100, 200, 400)
+    table = scaling(3 if args.quick else 5, sizes)
+    ratio = ref["median_ms"] / fast["median_ms"]
+    doc = {
+        "cpu": cpu,
+        "mission": m.name,
+        "horizon_slots": problem.n_slots,
+        "cold_plan": cold,
+        "warm_replan": warm,
+        "warm_replan_breakdown": parts,
+        "sca_iteration_fast": fast,
+        "sca_iteration_cvxpy": ref,
+        "fast_vs_cvxpy": ratio,
+        "bspline_evaluate": spline,
+        "scaling": table,
+        "targets": TARGETS,
+        "met": {
+            "warm_replan_ms": warm["median_ms"] <= TARGETS["warm_replan_ms"],
+            "cold_plan_ms": cold["median_ms"] <= TARGETS["cold_plan_ms"],
+            "fast_vs_cvxpy": ratio >= TARGETS["fast_vs_cvxpy"],
+        },
+    }
+    print(f"mission {m.name}, N = {problem.n_slots} slots, {runs} runs")
+    print(f"{'measurement':<34}{'median ms':>12}{'p95 ms':>12}{'target':>12}")
+    for label, st, target in (
+        ("(a) cold plan", cold, f"<= {TARGETS['cold_plan_ms']:g}"),
+        ("(b) warm replan", warm, f"<= {TARGETS['warm_replan_ms']:g}"),
+        ("(c) SCA iteration, fast (PIQP)", fast, ""),
+        ("(c) SCA iteration, CVXPY+Clarabel", ref, ""),
+        ("(d) B-spline evaluate", spline, ""),
+    ):
+        print(f"{label:<34}{st['median_ms']:>12.3f}{st['p95_ms']:>12.3f}{target:>12}")
+    print(f"fast vs CVXPY per iteration: {ratio:.1f}x (target >= {TARGETS['fast_vs_cvxpy']:g}x)")
+    print(
+        "warm replan breakdown: "
+        + ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in parts.items())
+    )
+    print(f"{'N':>5}{'SNs':>5}{'obst':>6}{'vars':>7}{'rows':>7}{'build ms':>10}{'solve ms':>10}{'p95':>9}{'IPM it':>8}")
+    for r in table:
+        if "failed" in r:
+            print(f"{r['N']:>5}{r['sensors']:>5}{r['obstacles']:>6}{r['variables']:>7}{r['rows']:>7}  {r['failed']}")
+            continue
+        print(
+            f"{r['N']:>5}{r['sensors']:>5}{r['obstacles']:>6}{r['variables']:>7}{r['rows']:>7}{r['build_ms']:>10.2f}"
+            f"{r['solve_median_ms']:>10.2f}{r['solve_p95_ms']:>9.2f}{r['ipm_iterations']:>8}"
+        )
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"-> {OUT.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
