@@ -10,6 +10,13 @@ ground below mission ``start`` (as PX4/ArduPilot SITL), reported by
 GPS_GLOBAL_ORIGIN and HOME_POSITION; the mission frame is anchored at ``home``.
 Both are tangent planes of the WGS-84 ellipsoid, related through geodetic
 coordinates by :class:`companion.frames.LocalFrame`.
+
+Default streams (Hz of simulated time; SET_MESSAGE_INTERVAL changes them, up
+to the 100 Hz physics rate): HEARTBEAT 1 (from components 1, 158 and 159),
+SYS_STATUS 2, EXTENDED_SYS_STATE 2, GLOBAL_POSITION_INT / LOCAL_POSITION_NED /
+ATTITUDE 30, GPS_RAW_INT 5, BATTERY_STATUS 1, SYSTEM_TIME 1, HOME_POSITION and
+GPS_GLOBAL_ORIGIN 0.5, SENSOR_LINK 10 per sensor, JAMMER_BEARING ``sim.bearing_hz``
+per jammer. STATUSTEXT announces mode changes, arming and failsafes.
 """
 
 from __future__ import annotations

@@ -216,10 +216,10 @@ class Sitl:
             return
         if addr not in self.peers and len(self.peers) < _MAX_PEERS:
             self.peers.append(addr)
+        if self.faults.lose("up"):  # loss is per datagram, as on a real link
+            self._count("rx_lost")
+            return
         for msg in res.messages:
-            if self.faults.lose("up"):
-                self._count("rx_lost")
-                continue
             if not self._for_us(msg):
                 self._count("rx_other_system")
                 continue
