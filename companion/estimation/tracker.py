@@ -169,6 +169,13 @@ class _Track:
         self.last_kept_t = -math.inf
         self.last_attempt_t = -math.inf
 
+    def clear_ring(self) -> None:
+        # Refill from slot 0, so that the first ring_len slots are always the valid ones.
+        self.ring_len = 0
+        self.ring_next = 0
+        self.last_kept_t = -math.inf
+        self.last_attempt_t = -math.inf
+
 
 class JammerTracker:
     """Bearing-only trackers of a mission's jammers.
@@ -291,7 +298,7 @@ class JammerTracker:
         cfg = self.config
         track.triangulated = False
         track.gate_streak = 0
-        track.ring_len = 0
+        track.clear_ring()
         if track.prior is None:
             track.ekf = None
             return
@@ -328,9 +335,7 @@ class JammerTracker:
             # position, forget the velocity.
             track.ekf.forget_velocity(cfg.prior_sigma_m, cfg.speed_max_mps, cfg.static_prob)
             track.ekf.set_time(t)
-        track.ring_len = 0  # bearings of an older clock cannot be triangulated with new ones
-        track.last_kept_t = -math.inf
-        track.last_attempt_t = -math.inf
+        track.clear_ring()  # bearings of an older clock cannot be triangulated with new ones
         return True
 
     def _optional(self, value: Any, abs_max: float, counter: str) -> float:
@@ -430,7 +435,7 @@ class JammerTracker:
         x0 = np.array([result.position[0], result.position[1], 0.0, 0.0])
         track.ekf = MultiModelFilter(x0, p0, t, static_prob=cfg.static_prob, speed_max_mps=cfg.speed_max_mps)
         track.triangulated = True
-        track.ring_len = 0
+        track.clear_ring()
         self._counts["triangulated"] += 1
 
     # -- output -------------------------------------------------------------
