@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 from typing import Any
 
 import numpy as np
@@ -87,6 +88,8 @@ class PayloadsOnly:
             self._vehicle_tx, _ = await loop.create_datagram_endpoint(
                 lambda: _Proto(self._from_vehicle), local_addr=self.vehicle_addr
             )
+        with contextlib.suppress(OSError):  # the autopilot's telemetry comes in bursts
+            self._vehicle_tx.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self._serve_tx, _ = await loop.create_datagram_endpoint(
             lambda: _Proto(self._from_client), local_addr=self.listen
         )

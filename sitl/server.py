@@ -19,6 +19,7 @@ import asyncio
 import contextlib
 import heapq
 import itertools
+import socket
 from collections.abc import Callable
 from typing import Any
 
@@ -39,6 +40,7 @@ _OUR_COMPONENTS = (0, AUTOPILOT_COMPONENT, BEARING_COMPONENT, RADIO_COMPONENT)
 # The loop wakes at least this often in wall time and catches up in fixed steps.
 _MIN_WALL_TICK_S = 0.002
 _MAX_PEERS = 16
+_RCVBUF_BYTES = 4 * 1024 * 1024
 
 
 class _Protocol(asyncio.DatagramProtocol):
@@ -105,6 +107,8 @@ class Sitl:
         loop = asyncio.get_running_loop()
         transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self), local_addr=self.listen)
         self._transport = transport
+        with contextlib.suppress(OSError):  # bursts (setpoint floods, hostile input) must not overflow the socket
+            transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
         if self._own_clock:
             self.clock = RealClock(speedup=self.speedup)  # t = 0 at boot, not at construction
         self.core.unix_epoch_s = self.clock.unix_epoch_s() - self.clock.now_s()

@@ -70,6 +70,13 @@ async def sitl(start_sitl: StartSitl) -> Sitl:
     return await start_sitl(speedup=5.0)
 
 
+def _grow_receive_buffer(transport: asyncio.DatagramTransport, size: int = 4 * 1024 * 1024) -> None:
+    """A sped-up SITL sends thousands of datagrams a second; a busy test loop must not lose them."""
+    sock = transport.get_extra_info("socket")
+    with contextlib.suppress(OSError):
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+
+
 class _ClientProtocol(asyncio.DatagramProtocol):
     def __init__(self, client: MavClient) -> None:
         self.client = client
@@ -95,6 +102,7 @@ class MavClient:
         self.transport, _ = await loop.create_datagram_endpoint(
             lambda: _ClientProtocol(self), remote_addr=("127.0.0.1", self.port)
         )
+        _grow_receive_buffer(self.transport)
         self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
         return self
 

@@ -32,13 +32,13 @@ def _mission(data_bits: int) -> object:
 
 async def test_link_rate_mean_and_bit_cap_and_bearing_noise(start_sitl, mav_client) -> None:  # type: ignore[no-untyped-def]
     mission = _mission(data_bits=100_000)
-    sitl = await start_sitl(mission, speedup=10.0)
+    sitl = await start_sitl(mission, speedup=5.0)
     client = await mav_client(sitl.port)
     await client.wait("HEARTBEAT")
     assert await client.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 62101, 10_000) == M.MAV_RESULT_ACCEPTED
     assert await client.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 62100, 10_000) == M.MAV_RESULT_ACCEPTED
     start = len(client.received)
-    await sitl.sleep(21.0)
+    await sitl.sleep(22.0)
     msgs = client.received[start:]
     links = [m for m in msgs if m.get_type() == "SENSOR_LINK"]
     bearings = [m for m in msgs if m.get_type() == "JAMMER_BEARING"]
@@ -54,7 +54,7 @@ async def test_link_rate_mean_and_bit_cap_and_bearing_noise(start_sitl, mav_clie
 
     bits = [m.bits_received for m in links]
     assert bits == sorted(bits)
-    assert bits[-1] == links[-1].bits_required == 100_000  # 21 s at ~11.8 kbit/s would be more
+    assert bits[-1] == links[-1].bits_required == 100_000  # 22 s at ~11.8 kbit/s would be more
     assert bits[len(bits) // 4] < 100_000
 
     errs: dict[int, list[float]] = {0: [], 1: []}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import socket
 import time
 from collections import Counter
 
@@ -30,6 +31,7 @@ EXPECTED = {
 
 def _listen(port: int, wall_s: float) -> tuple[Counter[int], float]:
     conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
+    conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)  # a busy machine must not drop
     try:
         conn.mav.heartbeat_send(6, 8, 0, 0, 0)
         counts: Counter[int] = Counter()
