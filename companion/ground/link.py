@@ -155,9 +155,7 @@ class GroundLink:
 
         Call it from the event loop's thread (e.g. as an ``EventLog`` listener).
         """
-        self._event_seq += 1
-        payload = encode_event(seq=self._event_seq, t_s=self._clock(), kind=kind, text=text, phase=phase)
-        self._enqueue(_Out(self._topics.events, payload, 1))
+        self._enqueue(_Out(self._topics.events, self._event_payload(text, kind=kind, phase=phase), 1))
 
     async def wait_connected(self, count: int = 1) -> None:
         """Wait until the link has connected ``count`` times in total (1 = the first connection)."""
@@ -187,6 +185,10 @@ class GroundLink:
         self._connected_event.set()
 
     # -- internals ----------------------------------------------------------------------------------------
+
+    def _event_payload(self, text: str, *, kind: str, phase: str | None = None) -> bytes:
+        self._event_seq += 1
+        return encode_event(seq=self._event_seq, t_s=self._clock(), kind=kind, text=text, phase=phase)
 
     def _enqueue(self, item: _Out) -> None:
         if len(self._outbox) == self._outbox.maxlen:
@@ -229,11 +231,15 @@ class GroundLink:
         self._connected_event.set()
         self._connected_event = asyncio.Event()
         _log.info("ground link connected to %s as vehicle %s", self._settings.url, self._topics.vehicle)
+        notes = []
         if self._connections > 1:
-            self.publish_event(f"ground link reconnected (was: {self._last_error})", kind="link")
+            notes.append(f"ground link reconnected (was: {self._last_error})")
         if self._dropped_unreported:
-            self.publish_event(f"{self._dropped_unreported} events dropped while the broker was unreachable",
-                               kind="link")
+            notes.append(f"{self._dropped_unreported} events dropped while the broker was unreachable")
+        if notes:
+            # Sent directly, ahead of the buffer: queued, it could push out one of the events it reports on.
+            await session.publish(self._topics.events, self._event_payload("; ".join(notes), kind="link"), qos=1)
+            self._published += 1
             self._dropped_unreported = 0
         try:
             async with asyncio.TaskGroup() as tg:

@@ -16,14 +16,19 @@ class Topics:
     """The topics of one vehicle; ``Topics.any()`` gives the ``+`` wildcard form for ground tools."""
 
     vehicle: str
+    wildcard: bool = False
 
     def __post_init__(self) -> None:
-        if self.vehicle != "+":
+        if self.wildcard:
+            if self.vehicle != "+":
+                raise ValueError("wildcard topics use vehicle '+'")
+        else:
             validate_vehicle_id(self.vehicle)
 
     @classmethod
     def any(cls) -> Topics:
-        return cls("+")
+        """Subscription patterns matching every vehicle (for ground tools only; never publish to these)."""
+        return cls("+", wildcard=True)
 
     @property
     def root(self) -> str:
