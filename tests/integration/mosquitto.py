@@ -14,11 +14,13 @@ import socket
 import subprocess
 import time
 from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-__all__ = ["ACL_FILE", "Broker", "auth_broker", "broker", "find_mosquitto"]
+__all__ = ["ACL_FILE", "AUTH_USERS", "Broker", "TlsFiles", "auth_broker", "broker", "find_mosquitto", "make_tls_files",
+           "tls_broker"]
 
 ROOT = Path(__file__).resolve().parents[2]
 ACL_FILE = ROOT / "deploy" / "mosquitto" / "acl"
@@ -38,15 +40,43 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+@dataclass(frozen=True)
+class TlsFiles:
+    ca: Path
+    cert: Path
+    key: Path
+
+
+def make_tls_files(directory: Path, *, name: str = "test") -> TlsFiles:
+    """A throw-away CA and a server certificate for 127.0.0.1 / localhost signed by it (openssl CLI, EC keys)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    ca, ca_key = directory / f"{name}-ca.crt", directory / f"{name}-ca.key"
+    cert, key, csr = directory / f"{name}-server.crt", directory / f"{name}-server.key", directory / f"{name}.csr"
+    ext = directory / f"{name}-ext.cnf"
+    ext.write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    for cmd in (
+        ["req", "-x509", *ec, "-keyout", ca_key, "-out", ca, "-days", "2", "-subj", f"/CN=uavdc {name} CA"],
+        ["req", *ec, "-keyout", key, "-out", csr, "-subj", "/CN=127.0.0.1"],
+        ["x509", "-req", "-in", csr, "-CA", ca, "-CAkey", ca_key, "-CAcreateserial", "-out", cert, "-days", "2",
+         "-extfile", ext],
+    ):
+        subprocess.run(["openssl", *map(str, cmd)], check=True, capture_output=True)
+    return TlsFiles(ca=ca, cert=cert, key=key)
+
+
 class Broker:
-    """One mosquitto process; ``users`` (name → password) turns authentication on, ``acl`` adds an ACL file."""
+    """One mosquitto process; ``users`` (name → password) turns authentication on, ``acl`` adds an ACL file,
+    ``tls`` makes the listener MQTT over TLS."""
 
     host = "127.0.0.1"
 
-    def __init__(self, workdir: Path, *, users: Mapping[str, str] | None = None, acl: Path | None = None) -> None:
+    def __init__(self, workdir: Path, *, users: Mapping[str, str] | None = None, acl: Path | None = None,
+                 tls: TlsFiles | None = None) -> None:
         self.workdir = workdir
         self.users = dict(users or {})
         self.acl = acl
+        self.tls = tls
         self.port = _free_port()
         self.log = workdir / "mosquitto.log"
         self._proc: subprocess.Popen[bytes] | None = None
@@ -56,7 +86,7 @@ class Broker:
 
     @property
     def url(self) -> str:
-        return f"mqtt://{self.host}:{self.port}"
+        return f"{'mqtts' if self.tls else 'mqtt'}://{self.host}:{self.port}"
 
     @property
     def running(self) -> bool:
@@ -74,6 +104,7 @@ class Broker:
         lines = [
             "per_listener_settings false",
             f"listener {self.port} {self.host}",
+            *([f"cafile {self.tls.ca}", f"certfile {self.tls.cert}", f"keyfile {self.tls.key}"] if self.tls else []),
             f"allow_anonymous {'false' if self.users else 'true'}",
             "persistence true",
             f"persistence_location {self.workdir / 'data'}/",
@@ -141,6 +172,17 @@ AUTH_USERS = {"ground": "ground-secret", "v1": "v1-secret", "v2": "v2-secret"}
 def auth_broker(tmp_path: Path) -> Iterator[Broker]:
     """A broker with password authentication and the shipped ACL (deploy/mosquitto/acl); users in AUTH_USERS."""
     b = Broker(tmp_path, users=AUTH_USERS, acl=ACL_FILE)
+    b.start()
+    try:
+        yield b
+    finally:
+        b.stop()
+
+
+@pytest.fixture
+def tls_broker(tmp_path: Path) -> Iterator[Broker]:
+    """Like ``auth_broker``, but MQTT over TLS; the CA is ``tls_broker.tls.ca``."""
+    b = Broker(tmp_path, users=AUTH_USERS, acl=ACL_FILE, tls=make_tls_files(tmp_path / "tls"))
     b.start()
     try:
         yield b

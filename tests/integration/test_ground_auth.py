@@ -1,14 +1,15 @@
-"""Authentication and the shipped ACL (deploy/mosquitto/acl) against a real mosquitto."""
+"""Authentication, TLS and the shipped ACL (deploy/mosquitto/acl) against a real mosquitto."""
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 from pathlib import Path
 
 import pytest
 from ground_fake import FakeFlight
-from mosquitto import AUTH_USERS, Broker, auth_broker  # noqa: F401  (fixture)
+from mosquitto import AUTH_USERS, Broker, auth_broker, make_tls_files, tls_broker  # noqa: F401  (fixtures)
 
 from companion.errors import GroundLinkError
 from companion.ground.client import Incoming, MqttSession, open_session
@@ -87,3 +88,30 @@ async def test_acl_keeps_a_vehicle_to_its_own_topics(auth_broker: Broker) -> Non
         assert (code, ack["accepted"]) == (0, True)
     assert flight.missions_offered == 1 and flight.accepted_commands == []
     assert link.stats.received == 1
+
+
+def tls_user(b: Broker, user: str, *, ca: Path | None = None, vehicle: str | None = "v1") -> MqttSettings:
+    assert b.tls is not None
+    return MqttSettings.from_cli(b.url, vehicle=vehicle, user=user, ca_file=ca or b.tls.ca,
+                                 env={PASSWORD_ENV: AUTH_USERS[user]})
+
+
+async def test_tls_with_ca_file_end_to_end(tls_broker: Broker) -> None:  # noqa: F811
+    flight = FakeFlight()
+    async with GroundLink(tls_user(tls_broker, "v1"), flight, status_hz=20.0) as link:
+        await asyncio.wait_for(link.wait_connected(), 10)
+        code, ack = await upload(tls_user(tls_broker, "ground"), MISSION, timeout_s=10)
+    assert (code, ack["accepted"], flight.missions_offered) == (0, True, 1)
+
+
+async def test_tls_refuses_a_broker_signed_by_another_ca(tls_broker: Broker, tmp_path: Path) -> None:  # noqa: F811
+    other = make_tls_files(tmp_path / "other", name="other")
+    with pytest.raises(GroundLinkError, match="certificate verify failed"):
+        async with open_session(tls_user(tls_broker, "ground", ca=other.ca), client_id="mitm-check"):
+            pass
+    plain = MqttSettings.from_cli(tls_broker.url.replace("mqtts://", "mqtt://"), vehicle="v1", user="ground",
+                                  env={PASSWORD_ENV: AUTH_USERS["ground"]})
+    plain = dataclasses.replace(plain, timeout_s=1.0)  # the TLS listener never answers a plain CONNECT
+    with pytest.raises(GroundLinkError):
+        async with open_session(plain, client_id="plain-to-tls"):
+            pass
