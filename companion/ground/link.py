@@ -89,14 +89,19 @@ class _Out:
 
 
 class GroundLink:
-    """MQTT link of one vehicle to the ground (spec §6). Use as ``async with GroundLink(...) as link:``."""
+    """MQTT link of one vehicle to the ground (spec §6). Use as ``async with GroundLink(...) as link:``.
+
+    ``status_hz`` defaults to 2 Hz so the spec's "≥ 1 Hz" holds for every interval, not just on average.
+    ``clock``/``sleep`` drive the status schedule and event stamps (inject fakes in tests); ``backoff``
+    carries the seeded RNG of the reconnect jitter; ``session_factory`` is the seam to the MQTT client.
+    """
 
     def __init__(
         self,
         settings: MqttSettings,
         core: CompanionCore,
         *,
-        status_hz: float = 1.0,
+        status_hz: float = 2.0,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
         backoff: Backoff | None = None,

@@ -19,11 +19,23 @@ from pathlib import Path
 
 import pytest
 
-__all__ = ["ACL_FILE", "AUTH_USERS", "Broker", "TlsFiles", "auth_broker", "broker", "find_mosquitto", "make_tls_files",
-           "tls_broker"]
+__all__ = [
+    "ACL_FILE",
+    "AUTH_USERS",
+    "SHIPPED_CONFIG",
+    "Broker",
+    "TlsFiles",
+    "auth_broker",
+    "broker",
+    "find_mosquitto",
+    "free_port",
+    "make_tls_files",
+    "tls_broker",
+]
 
 ROOT = Path(__file__).resolve().parents[2]
 ACL_FILE = ROOT / "deploy" / "mosquitto" / "acl"
+SHIPPED_CONFIG = ROOT / "deploy" / "mosquitto" / "mosquitto.conf"
 _START_TIMEOUT_S = 10.0
 
 
@@ -34,7 +46,7 @@ def find_mosquitto() -> str:
     return exe
 
 
-def _free_port() -> int:
+def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
@@ -72,12 +84,13 @@ class Broker:
     host = "127.0.0.1"
 
     def __init__(self, workdir: Path, *, users: Mapping[str, str] | None = None, acl: Path | None = None,
-                 tls: TlsFiles | None = None) -> None:
+                 tls: TlsFiles | None = None, config: str | None = None) -> None:
         self.workdir = workdir
+        self.config_override = config
         self.users = dict(users or {})
         self.acl = acl
         self.tls = tls
-        self.port = _free_port()
+        self.port = free_port()
         self.log = workdir / "mosquitto.log"
         self._proc: subprocess.Popen[bytes] | None = None
         (workdir / "data").mkdir(exist_ok=True)
@@ -91,6 +104,20 @@ class Broker:
     @property
     def running(self) -> bool:
         return self._proc is not None and self._proc.poll() is None
+
+    def shipped_config(self, tls_port: int) -> str:
+        """deploy/mosquitto/mosquitto.conf, with its paths and ports moved into this test's directory."""
+        assert self.tls is not None
+        text = SHIPPED_CONFIG.read_text()
+        etc = "/etc/mosquitto/uavdc/"
+        text = (text.replace(f"{etc}passwd", str(self.workdir / "passwd")).replace(f"{etc}acl", str(ACL_FILE))
+                .replace(f"{etc}server.crt", str(self.tls.cert)).replace(f"{etc}server.key", str(self.tls.key))
+                .replace("listener 1883 127.0.0.1", f"listener {self.port} 127.0.0.1")
+                .replace("listener 8883\n", f"listener {tls_port} 127.0.0.1\n")
+                .replace("/var/lib/mosquitto/", f"{self.workdir / 'data'}/")
+                .replace("log_dest syslog", f"log_dest file {self.log}"))
+        assert etc not in text and "listener 1883" not in text and "listener 8883" not in text, text
+        return text + f"user {getpass.getuser()}\n"
 
     def _write_passwords(self) -> None:
         path = self.workdir / "passwd"
@@ -123,7 +150,7 @@ class Broker:
         if self.running:
             raise RuntimeError("broker already running")
         conf = self.workdir / "mosquitto.conf"
-        conf.write_text(self._config())
+        conf.write_text(self.config_override if self.config_override is not None else self._config())
         self._proc = subprocess.Popen([find_mosquitto(), "-c", str(conf)], stdout=subprocess.DEVNULL,
                                       stderr=subprocess.PIPE)
         deadline = time.monotonic() + _START_TIMEOUT_S

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 from ground_fake import FakeFlight
-from mosquitto import AUTH_USERS, Broker, auth_broker, make_tls_files, tls_broker  # noqa: F401  (fixtures)
+from mosquitto import AUTH_USERS, Broker, auth_broker, free_port, make_tls_files, tls_broker  # noqa: F401  (fixtures)
 
 from companion.errors import GroundLinkError
 from companion.ground.client import Incoming, MqttSession, open_session
@@ -115,3 +115,27 @@ async def test_tls_refuses_a_broker_signed_by_another_ca(tls_broker: Broker, tmp
     with pytest.raises(GroundLinkError):
         async with open_session(plain, client_id="plain-to-tls"):
             pass
+
+
+async def test_the_shipped_broker_config_enforces_auth_tls_and_acl(tmp_path: Path) -> None:
+    b = Broker(tmp_path, users=AUTH_USERS, tls=make_tls_files(tmp_path / "tls"))
+    tls_port = free_port()
+    b.config_override = b.shipped_config(tls_port)
+    b.start()
+    try:
+        plain_url = f"mqtt://127.0.0.1:{b.port}"
+        with pytest.raises(GroundLinkError, match="not authorised"):
+            async with open_session(MqttSettings.from_cli(plain_url, vehicle="v1", env={}), client_id="anon"):
+                pass
+        assert b.tls is not None
+        flight = FakeFlight()
+        over_tls = MqttSettings.from_cli(f"mqtts://127.0.0.1:{tls_port}", vehicle="v1", user="v1", ca_file=b.tls.ca,
+                                         env={PASSWORD_ENV: AUTH_USERS["v1"]})
+        async with GroundLink(over_tls, flight) as link:
+            await asyncio.wait_for(link.wait_connected(), 10)
+            ground = MqttSettings.from_cli(plain_url, vehicle="v1", user="ground",
+                                           env={PASSWORD_ENV: AUTH_USERS["ground"]})
+            code, _ = await upload(ground, MISSION, timeout_s=10)  # plain MQTT on loopback
+        assert code == 0 and flight.missions_offered == 1
+    finally:
+        b.stop()
