@@ -263,7 +263,12 @@ class GroundLink:
     async def _receive(self, session: Session) -> None:
         async for msg in session.messages():
             self._received += 1
-            for reply in self._dispatcher.handle(msg):
+            if msg.topic == self._topics.mission:
+                # Validation of up to 1 MiB of JSON off the loop, which also streams the setpoints.
+                decoded = await asyncio.to_thread(self._dispatcher.decode, msg)
+            else:
+                decoded = self._dispatcher.decode(msg)
+            for reply in self._dispatcher.apply(decoded):
                 if isinstance(reply, MissionAck):
                     self._enqueue(_Out(self._topics.mission_ack, reply.encode(), 1))
                 elif isinstance(reply, EventReply):
