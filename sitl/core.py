@@ -22,9 +22,8 @@ per jammer. STATUSTEXT announces mode changes, arming and failsafes.
 from __future__ import annotations
 
 import math
-import struct
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -33,8 +32,10 @@ from companion.frames import Geodetic, LocalFrame, mission_to_ned, ned_to_missio
 from companion.link.dialect import uavdc as mavlink
 from companion.mission import Mission
 from sitl.dynamics import ControllerGains
-from sitl.flavours import Behaviour, Flavour, flavour_for
+from sitl.flavours import Flavour, flavour_for
+from sitl.params import ParamTable
 from sitl.payloads import BEARING_COMPONENT, RADIO_COMPONENT, Outgoing, Payloads, payload_heartbeat
+from sitl.telemetry import Telemetry
 from sitl.vehicle import Autopilot, AutopilotParams, Setpoint
 
 __all__ = ["AUTOPILOT_COMPONENT", "SYSTEM_ID", "SimCore", "Truth"]
@@ -44,26 +45,6 @@ SYSTEM_ID = 1
 AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
 PHYSICS_DT_S = 0.01
 
-# Sensors every healthy multicopter reports; MAVSDK reads GPS (global/local position ok), gyro,
-# accel, mag and the PREARM_CHECK health bit (is_armable).
-_SENSORS = (
-    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
-    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
-    | mavlink.MAV_SYS_STATUS_AHRS
-    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
-)
-_CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-)
 # type_mask bits of SET_POSITION_TARGET_*.
 _IGNORE_POS = 0b111
 _IGNORE_VEL = 0b111 << 3
@@ -96,16 +77,6 @@ class _Stream:
     build: Callable[[], list[mavlink.MAVLink_message]]
     hz: float = 0.0
     next_t: float = 0.0
-
-
-@dataclass
-class _Params:
-    """The parameter table (names as PX4/ArduPilot; a few, enough for GCS/MAVSDK connect)."""
-
-    values: dict[str, tuple[float, int]] = field(default_factory=dict)
-
-    def names(self) -> list[str]:
-        return list(self.values)
 
 
 def _vec(x: float, y: float, z: float) -> FloatArray:
@@ -149,8 +120,9 @@ class SimCore:
         self._ned_to_mission_affine()
         self.wind_ned = mission_to_ned(sim.wind_mps if sim is not None else (0.0, 0.0, 0.0))
         self.gps_offset_xyh = np.zeros(3)  # set by the fault layer during a GPS glitch
-        self._battery_pct = 100.0
-        self._params = self._make_params()
+        self.battery_pct = 100.0
+        self.params = ParamTable(self.ap, mission)
+        self.telemetry = Telemetry(self)
         self._streams: dict[int, _Stream] = {}
         self._make_streams(heartbeat_period_s)
         self._pending: list[Outgoing] = []
@@ -179,77 +151,22 @@ class SimCore:
     def count(self, name: str, n: int = 1) -> None:
         self.counters[name] = self.counters.get(name, 0) + n
 
-    # -- params ----------------------------------------------------------------------
-
-    def _make_params(self) -> _Params:
-        p = self.ap.params
-        real, i32 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
-        v = self.mission.vehicle
-        if self.flavour.name == "px4":
-            values = {
-                "COM_OF_LOSS_T": (p.offboard_loss_s, real),
-                "COM_DISARM_LAND": (p.disarm_land_s, real),
-                "MIS_TAKEOFF_ALT": (self.ap.takeoff_alt_m, real),
-                "RTL_RETURN_ALT": (self.ap.rtl_alt_m, real),
-                "MPC_XY_VEL_MAX": (v.v_max_mps, real),
-                "MPC_ACC_HOR": (v.a_max_mps2, real),
-                "MPC_LAND_SPEED": (p.land_speed_mps, real),
-                "NAV_DLL_ACT": (0.0, i32),
-                "COM_RCL_EXCEPT": (4.0, i32),
-                "SYS_AUTOSTART": (10015.0, i32),
-            }
-        else:
-            values = {
-                "GUID_TIMEOUT": (p.guided_timeout_s, real),
-                "RTL_ALT": (self.ap.rtl_alt_m * 100.0, real),
-                "WPNAV_SPEED": (v.v_max_mps * 100.0, real),
-                "WPNAV_ACCEL": (v.a_max_mps2 * 100.0, real),
-                "LAND_SPEED": (p.land_speed_mps * 100.0, real),
-                "DISARM_DELAY": (10.0, i32),
-                "SYSID_THISMAV": (1.0, i32),
-            }
-        return _Params(values)
-
-    def _apply_param(self, name: str, value: float) -> None:
-        if name == "MIS_TAKEOFF_ALT":
-            self.ap.takeoff_alt_m = value
-        elif name == "RTL_RETURN_ALT":
-            self.ap.rtl_alt_m = value
-        elif name == "RTL_ALT":
-            self.ap.rtl_alt_m = value / 100.0
-        elif name in ("COM_OF_LOSS_T", "GUID_TIMEOUT", "COM_DISARM_LAND"):
-            field_name = {
-                "COM_OF_LOSS_T": "offboard_loss_s",
-                "GUID_TIMEOUT": "guided_timeout_s",
-                "COM_DISARM_LAND": "disarm_land_s",
-            }[name]
-            self.ap.params = _replace(self.ap.params, field_name, value)
-
-    def _param_value_msg(self, name: str) -> mavlink.MAVLink_message:
-        names = self._params.names()
-        value, ptype = self._params.values[name]
-        wire = value
-        if ptype == mavlink.MAV_PARAM_TYPE_INT32 and self.flavour.name == "px4":
-            # PX4 sends integer parameters byte-wise in the float field.
-            wire = struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        return mavlink.MAVLink_param_value_message(name.encode(), wire, ptype, len(names), names.index(name))
-
     # -- telemetry streams -------------------------------------------------------------
 
     def _make_streams(self, heartbeat_period_s: float) -> None:
         hb = 1.0 / heartbeat_period_s
         table: list[tuple[int, int, float, Callable[[], list[mavlink.MAVLink_message]]]] = [
-            (mavlink.MAVLINK_MSG_ID_HEARTBEAT, AUTOPILOT_COMPONENT, hb, self._heartbeat),
-            (mavlink.MAVLINK_MSG_ID_SYS_STATUS, AUTOPILOT_COMPONENT, 2.0, self._sys_status),
-            (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, AUTOPILOT_COMPONENT, 2.0, self._extended_sys_state),
-            (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, AUTOPILOT_COMPONENT, 30.0, self._global_position_int),
-            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, AUTOPILOT_COMPONENT, 30.0, self._local_position_ned),
-            (mavlink.MAVLINK_MSG_ID_ATTITUDE, AUTOPILOT_COMPONENT, 30.0, self._attitude),
-            (mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, AUTOPILOT_COMPONENT, 1.0, self._battery_status),
-            (mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, AUTOPILOT_COMPONENT, 1.0, self._system_time),
-            (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, AUTOPILOT_COMPONENT, 5.0, self._gps_raw_int),
-            (mavlink.MAVLINK_MSG_ID_HOME_POSITION, AUTOPILOT_COMPONENT, 0.5, self._home_position),
-            (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, AUTOPILOT_COMPONENT, 0.5, self._gps_global_origin),
+            (mavlink.MAVLINK_MSG_ID_HEARTBEAT, AUTOPILOT_COMPONENT, hb, self.telemetry.heartbeat),
+            (mavlink.MAVLINK_MSG_ID_SYS_STATUS, AUTOPILOT_COMPONENT, 2.0, self.telemetry.sys_status),
+            (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, AUTOPILOT_COMPONENT, 2.0, self.telemetry.extended_sys_state),
+            (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, AUTOPILOT_COMPONENT, 30.0, self.telemetry.global_position_int),
+            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, AUTOPILOT_COMPONENT, 30.0, self.telemetry.local_position_ned),
+            (mavlink.MAVLINK_MSG_ID_ATTITUDE, AUTOPILOT_COMPONENT, 30.0, self.telemetry.attitude),
+            (mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, AUTOPILOT_COMPONENT, 1.0, self.telemetry.battery_status),
+            (mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, AUTOPILOT_COMPONENT, 1.0, self.telemetry.system_time),
+            (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, AUTOPILOT_COMPONENT, 5.0, self.telemetry.gps_raw_int),
+            (mavlink.MAVLINK_MSG_ID_HOME_POSITION, AUTOPILOT_COMPONENT, 0.5, self.telemetry.home_position),
+            (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, AUTOPILOT_COMPONENT, 0.5, self.telemetry.gps_global_origin),
         ]
         for msg_id, comp, hz, build in table:
             self._streams[msg_id] = _Stream(msg_id, comp, hz, build, hz, 0.0)
@@ -302,172 +219,6 @@ class SimCore:
             p = p + self._noise_rng.normal(0.0, self.position_noise_m, 3)
         return p
 
-    def _time_boot_ms(self) -> int:
-        return round(self.t_s * 1000.0) & 0xFFFFFFFF
-
-    def _geodetic_ints(self, ned: FloatArray) -> tuple[int, int, int]:
-        g = self.vehicle_frame.geodetic_from_ned(ned)
-        return round(g.lat_deg * 1e7), round(g.lon_deg * 1e7), round(g.alt_m * 1000.0)
-
-    def _heartbeat(self) -> list[mavlink.MAVLink_message]:
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        b = self.ap.behaviour
-        if b in (
-            Behaviour.HOLD,
-            Behaviour.TAKEOFF,
-            Behaviour.LAND,
-            Behaviour.RTL,
-            Behaviour.OFFBOARD,
-            Behaviour.GUIDED,
-        ):
-            base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-        if b in (Behaviour.HOLD, Behaviour.TAKEOFF, Behaviour.LAND, Behaviour.RTL):
-            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-        if self.ap.armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        if not self.ap.healthy():
-            state = mavlink.MAV_STATE_BOOT if self.t_s < self.ap.params.health_delay_s else mavlink.MAV_STATE_CRITICAL
-        else:
-            state = mavlink.MAV_STATE_ACTIVE if self.ap.armed else mavlink.MAV_STATE_STANDBY
-        return [
-            mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_QUADROTOR, self.flavour.autopilot, base, self.ap.custom_mode, state, 3
-            )
-        ]
-
-    def _sys_status(self) -> list[mavlink.MAVLink_message]:
-        health = _SENSORS | (mavlink.MAV_SYS_STATUS_PREARM_CHECK if self.ap.healthy() else 0)
-        if not self.ap.healthy():
-            health &= ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
-        present = _SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
-        mv = int(self._voltage_v() * 1000)
-        return [
-            mavlink.MAVLink_sys_status_message(
-                present,
-                present,
-                health,
-                200,
-                mv,
-                1000 if self.ap.armed else 50,
-                int(self._battery_pct),
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-            )
-        ]
-
-    def _voltage_v(self) -> float:
-        return 4 * (3.6 + 0.6 * self._battery_pct / 100.0)
-
-    def _extended_sys_state(self) -> list[mavlink.MAVLink_message]:
-        return [mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_MC, self.ap.landed_state)]
-
-    def _global_position_int(self) -> list[mavlink.MAVLink_message]:
-        ned = self.reported_ned()
-        lat, lon, alt = self._geodetic_ints(ned)
-        v = self.ap.body.velocity_ned
-        hdg = round(math.degrees(self.ap.body.yaw_rad) % 360.0 * 100) % 36000
-        return [
-            mavlink.MAVLink_global_position_int_message(
-                self._time_boot_ms(),
-                lat,
-                lon,
-                alt,
-                round(-ned[2] * 1000.0),
-                round(v[0] * 100),
-                round(v[1] * 100),
-                round(v[2] * 100),
-                hdg,
-            )
-        ]
-
-    def _local_position_ned(self) -> list[mavlink.MAVLink_message]:
-        p = self.reported_ned()
-        v = self.ap.body.velocity_ned
-        return [
-            mavlink.MAVLink_local_position_ned_message(
-                self._time_boot_ms(), float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2])
-            )
-        ]
-
-    def _attitude(self) -> list[mavlink.MAVLink_message]:
-        # Tilt of a multicopter producing the horizontal acceleration (body frame from yaw).
-        a = self.ap.body.accel_ned
-        yaw = self.ap.body.yaw_rad
-        c, s = math.cos(yaw), math.sin(yaw)
-        a_fwd = c * a[0] + s * a[1]
-        a_right = -s * a[0] + c * a[1]
-        pitch = -math.atan2(a_fwd, 9.81)
-        roll = math.atan2(a_right, 9.81)
-        return [mavlink.MAVLink_attitude_message(self._time_boot_ms(), roll, pitch, _wrap_pi(yaw), 0.0, 0.0, 0.0)]
-
-    def _battery_status(self) -> list[mavlink.MAVLink_message]:
-        cells = [int(self._voltage_v() * 1000 / 4)] * 4 + [65535] * 6
-        return [
-            mavlink.MAVLink_battery_status_message(
-                0,
-                mavlink.MAV_BATTERY_FUNCTION_ALL,
-                mavlink.MAV_BATTERY_TYPE_LIPO,
-                32767,
-                cells,
-                1000 if self.ap.armed else 50,
-                int((100.0 - self._battery_pct) * 50),
-                -1,
-                int(self._battery_pct),
-            )
-        ]
-
-    def _system_time(self) -> list[mavlink.MAVLink_message]:
-        return [mavlink.MAVLink_system_time_message(int((self.unix_epoch_s + self.t_s) * 1e6), self._time_boot_ms())]
-
-    def _gps_raw_int(self) -> list[mavlink.MAVLink_message]:
-        ned = self.reported_ned()
-        lat, lon, alt = self._geodetic_ints(ned)
-        v = self.ap.body.velocity_ned
-        speed = math.hypot(v[0], v[1])
-        cog = round(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100) % 36000 if speed > 0.1 else 65535
-        fix = mavlink.GPS_FIX_TYPE_3D_FIX if self.ap.healthy() else mavlink.GPS_FIX_TYPE_NO_FIX
-        return [
-            mavlink.MAVLink_gps_raw_int_message(
-                int(self.t_s * 1e6), fix, lat, lon, alt, 80, 120, int(speed * 100), cog, 14
-            )
-        ]
-
-    def _home_position(self) -> list[mavlink.MAVLink_message]:
-        g = self.spawn
-        return [
-            mavlink.MAVLink_home_position_message(
-                round(g.lat_deg * 1e7),
-                round(g.lon_deg * 1e7),
-                round(g.alt_m * 1000),
-                0.0,
-                0.0,
-                0.0,
-                [1.0, 0.0, 0.0, 0.0],
-                0.0,
-                0.0,
-                0.0,
-                int(self.t_s * 1e6),
-            )
-        ]
-
-    def _gps_global_origin(self) -> list[mavlink.MAVLink_message]:
-        g = self.spawn
-        return [
-            mavlink.MAVLink_gps_global_origin_message(
-                round(g.lat_deg * 1e7), round(g.lon_deg * 1e7), round(g.alt_m * 1000), int(self.t_s * 1e6)
-            )
-        ]
-
-    def _autopilot_version(self) -> mavlink.MAVLink_message:
-        sw = (1 << 24) | (15 << 16) | (0 << 8) | 255 if self.flavour.name == "px4" else (4 << 24) | (5 << 16) | 255
-        return mavlink.MAVLink_autopilot_version_message(
-            _CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5541_5644_4353_4954
-        )
-
     # -- time --------------------------------------------------------------------------
 
     def advance_to(self, t_s: float) -> list[Outgoing]:
@@ -478,7 +229,7 @@ class SimCore:
             self.ap.step(self.t_s, self.dt_s, self.wind_ned)
             self.t_s = round(self.t_s + self.dt_s, 9)
             if self.ap.armed:
-                self._battery_pct = max(0.0, self._battery_pct - 0.02 * self.dt_s)
+                self.battery_pct = max(0.0, self.battery_pct - 0.02 * self.dt_s)
             out.extend(self._due())
         for text in self.ap.new_events():
             severity = (
@@ -580,14 +331,14 @@ class SimCore:
         if cmd == m.MAV_CMD_REQUEST_MESSAGE:
             return self._request_message(_int(p[0]), comp)
         if cmd == m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            return m.MAV_RESULT_ACCEPTED, [Outgoing(AUTOPILOT_COMPONENT, self._autopilot_version())]
+            return m.MAV_RESULT_ACCEPTED, [Outgoing(AUTOPILOT_COMPONENT, self.telemetry.autopilot_version())]
         self.count("unsupported_commands")
         return m.MAV_RESULT_UNSUPPORTED, []
 
     def _request_message(self, msg_id: int, comp: int) -> tuple[int, list[Outgoing]]:
         m = mavlink
         if msg_id == m.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return m.MAV_RESULT_ACCEPTED, [Outgoing(AUTOPILOT_COMPONENT, self._autopilot_version())]
+            return m.MAV_RESULT_ACCEPTED, [Outgoing(AUTOPILOT_COMPONENT, self.telemetry.autopilot_version())]
         s = self._streams.get(msg_id)
         if s is not None:
             return m.MAV_RESULT_ACCEPTED, [Outgoing(s.component, x) for x in s.build()]
@@ -609,35 +360,15 @@ class SimCore:
         return [Outgoing(AUTOPILOT_COMPONENT, reply)]
 
     def _on_param_request_list(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
-        return [Outgoing(AUTOPILOT_COMPONENT, self._param_value_msg(n)) for n in self._params.names()]
-
-    def _param_name(self, raw: object) -> str:
-        if isinstance(raw, bytes):
-            return raw.split(b"\x00")[0].decode("ascii", "replace")
-        return str(raw).split("\x00")[0]
+        return [Outgoing(AUTOPILOT_COMPONENT, self.params.value_msg(n)) for n in self.params.names()]
 
     def _on_param_request_read(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
-        names = self._params.names()
-        name = self._param_name(msg.param_id)
-        if name not in self._params.values and 0 <= msg.param_index < len(names):
-            name = names[msg.param_index]
-        if name not in self._params.values:
-            return []
-        return [Outgoing(AUTOPILOT_COMPONENT, self._param_value_msg(name))]
+        name = self.params.lookup(msg.param_id, int(msg.param_index))
+        return [] if name is None else [Outgoing(AUTOPILOT_COMPONENT, self.params.value_msg(name))]
 
     def _on_param_set(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
-        name = self._param_name(msg.param_id)
-        if name not in self._params.values:
-            return []
-        _, ptype = self._params.values[name]
-        value = float(msg.param_value)
-        if ptype == mavlink.MAV_PARAM_TYPE_INT32 and self.flavour.name == "px4":
-            value = float(struct.unpack("<i", struct.pack("<f", value))[0])
-        if not math.isfinite(value):
-            return []
-        self._params.values[name] = (value, ptype)
-        self._apply_param(name, value)
-        return [Outgoing(AUTOPILOT_COMPONENT, self._param_value_msg(name))]
+        name = self.params.set(msg.param_id, msg.param_value)
+        return [] if name is None else [Outgoing(AUTOPILOT_COMPONENT, self.params.value_msg(name))]
 
     def _on_mission_request_list(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
         reply = mavlink.MAVLink_mission_count_message(src[0], src[1], 0, msg.mission_type)
@@ -703,16 +434,6 @@ def _next_due(due_t: float, period_s: float, now_s: float) -> float:
 def _int(x: float) -> int:
     """A command parameter as an integer; NaN (MAVSDK's 'unused') and infinities are 0."""
     return int(x) if math.isfinite(x) and abs(x) < 2**31 else 0
-
-
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def _replace(params: AutopilotParams, name: str, value: float) -> AutopilotParams:
-    from dataclasses import replace
-
-    return replace(params, **{name: value})
 
 
 _HANDLERS: dict[str, Callable[[SimCore, mavlink.MAVLink_message, tuple[int, int]], list[Outgoing]]] = {
