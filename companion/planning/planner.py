@@ -257,12 +257,22 @@ def plan_from_state(
             # Warm start: the data slots are where the shifted plan already collects.
             kappa, _, _ = update_masks(problem, p_init, None, None)
         sub = _sub(problem, solver, cache)
+        fallback_note: tuple[str, ...] = ()
         try:
             outcome = run_sca(problem, p_init, kappa, sub, max_iters=iters_cap, tol=mission.planner.sca_tol)
         except SolverFailed as exc:
-            last_reasons = (f"subproblem failed with N = {n_slots}: {exc}",)
-            n_slots = math.ceil(n_slots * RETRY_GROWTH)
-            continue
+            try:
+                if solver != "fast":
+                    raise
+                # The embedded solver can fail numerically where the conic reference does not.
+                outcome = run_sca(
+                    problem, p_init, kappa, ReferenceSolver(), max_iters=iters_cap, tol=mission.planner.sca_tol
+                )
+                fallback_note = (f"fast path failed ({exc}); solved with the reference model",)
+            except SolverFailed as exc2:
+                last_reasons = (f"subproblem failed with N = {n_slots}: {exc2}",)
+                n_slots = math.ceil(n_slots * RETRY_GROWTH)
+                continue
         total_iters += outcome.iterations
         sol = outcome.solution
         traj = _trajectory(state.t_s, problem.slot_s, sol.p, sol.v, sol.a, sol.j)
@@ -285,7 +295,7 @@ def plan_from_state(
             corridors=corridors,
             min_clearance_m=clear,
             stats=stats,
-            notes=ctx.notes + outcome.slacks_active,
+            notes=ctx.notes + fallback_note + outcome.slacks_active,
         )
         if ok:
             feasible_result = result

@@ -8,7 +8,11 @@ structure depends only on (N, K, M, F, δ); :class:`FastSubproblemSolver`
 builds it once and, per SCA iteration or replan, only rewrites the numbers that
 change (tangent normals, rate gradients, bounds, linear cost) — the
 ``update(q=, l=, u=, Ax=)`` pattern of OSQP — and solves with the embedded QP
-solver (PIQP by default; OSQP and Clarabel for comparison).
+solver. PIQP was chosen by measurement (paper-static-jamming, N = 117, first
+subproblem): PIQP ~ 30 interior-point iterations, ~15-20 ms on the 2-core test
+machine, matching the CVXPY/Clarabel reference to 1e-3 m; OSQP (kept as an
+option) needed ~2500 ADMM iterations and still ended metres away from the
+reference; PIQP's multistage KKT solver was ~3x slower on this layout.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from companion.planning.sca import Linearization, QpSolution, ScaProblem, effort
 
 __all__ = ["Backend", "FastSubproblemSolver", "QpLayout"]
 
-Backend = Literal["piqp", "osqp", "clarabel"]
+Backend = Literal["piqp", "osqp"]
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 RELAXED_BOUND = 1.0e7
@@ -360,10 +364,8 @@ class FastSubproblemSolver:
         self.b_eq = num["b_eq"]
         if self.backend == "piqp":
             z, status, iters = self._solve_piqp(num)
-        elif self.backend == "osqp":
-            z, status, iters = self._solve_osqp(num)
         else:
-            z, status, iters = self._solve_clarabel(num)
+            z, status, iters = self._solve_osqp(num)
         self.last_iterations = iters
         return self._unpack(problem, z, num, status, iters)
 
@@ -414,25 +416,6 @@ class FastSubproblemSolver:
         if res.info.status_val not in (1, 2):
             raise SolverFailed(f"fast subproblem (osqp): {res.info.status}")
         return np.asarray(res.x, dtype=float), "solved", int(res.info.iter)
-
-    def _solve_clarabel(self, num: dict[str, Any]) -> tuple[FloatArray, str, int]:
-        import clarabel
-
-        a, lo, hi = self._stacked(num)
-        n_eq = self.A_eq.shape[0]
-        fin_hi = np.isfinite(hi[n_eq:])
-        fin_lo = np.isfinite(lo[n_eq:])
-        ineq = a[n_eq:]
-        a_cl = sp.vstack([a[:n_eq], ineq[fin_hi], -ineq[fin_lo]], format="csc")
-        b_cl = np.concatenate([hi[:n_eq], hi[n_eq:][fin_hi], -lo[n_eq:][fin_lo]])
-        cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(int(fin_hi.sum() + fin_lo.sum()))]
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        solver = clarabel.DefaultSolver(sp.triu(self.P, format="csc"), num["c"], a_cl, b_cl, cones, settings)
-        sol = solver.solve()
-        if str(sol.status) not in ("Solved", "AlmostSolved"):
-            raise SolverFailed(f"fast subproblem (clarabel): {sol.status}")
-        return np.asarray(sol.x, dtype=float), "solved", int(sol.iterations)
 
     def _unpack(self, problem: ScaProblem, z: FloatArray, num: dict[str, Any], status: str, iters: int) -> QpSolution:
         lay = self.layout
