@@ -304,3 +304,37 @@ def test_statustext_and_legacy_set_mode_ack() -> None:
     d2.run(0.1)
     warn = [m for m in _sent(d2, "STATUSTEXT") if "offboard denied" in m.text]
     assert warn and warn[0].severity == M.MAV_SEVERITY_WARNING
+
+
+def test_params_int_encoding_and_behaviour_changes() -> None:
+    import struct
+
+    d = Driver()
+    d.send(M.MAVLink_param_request_read_message(1, 1, b"SYS_AUTOSTART", -1))
+    pv = _sent(d, "PARAM_VALUE")[-1]
+    assert pv.param_type == M.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 10015  # PX4: byte-wise
+    d.send(M.MAVLink_param_request_read_message(1, 1, b"", 0))
+    assert _sent(d, "PARAM_VALUE")[-1].param_id == "COM_OF_LOSS_T"
+    d.send(M.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 3.0, M.MAV_PARAM_TYPE_REAL32))
+    assert d.ap.params.offboard_loss_s == 3.0
+    n = len(_sent(d, "PARAM_VALUE"))
+    d.send(M.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, M.MAV_PARAM_TYPE_REAL32))
+    assert len(_sent(d, "PARAM_VALUE")) == n
+    # The longer loss timeout is what the vehicle now uses.
+    d.takeoff_px4()
+    d.run(1.2, every=lambda t: d.setpoint(0, 0, -20), hz=10.0)
+    assert d.set_mode_px4(6) == M.MAV_RESULT_ACCEPTED
+    d.run(2.5)
+    assert d.ap.custom_mode == PX4_OFFBOARD
+    d.run(1.0)
+    assert d.ap.custom_mode == PX4_AUTO_LOITER
+
+
+def test_position_noise_is_reported_not_flown() -> None:
+    core = SimCore(load_mission(MISSION_PATH), position_noise_m=0.5)
+    out = core.advance_to(20.0)
+    xs = np.array([o.msg.x for o in out if o.msg.get_type() == "LOCAL_POSITION_NED"])
+    assert len(xs) > 500
+    assert np.std(xs) == pytest.approx(0.5, rel=0.15)
+    assert core.ap.body.position_ned.tolist() == [0.0, 0.0, 0.0]
