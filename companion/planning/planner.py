@@ -246,6 +246,10 @@ def plan_from_state(
         kappa: NDArray[np.bool_] | None
         if warm is not None and warm_now:
             p_init, kappa = warm.p.copy(), None
+            if not np.any(bits > 0) and n_init < n_slots:
+                # All data collected: no reason to keep a dwell's horizon; fly to the goal.
+                n_slots = n_init
+                p_init = _resample(warm.p, n_slots)
         else:
             n_slots = max(n_slots, n_init)
             p_init, kappa = _stretch(init, n_slots)
