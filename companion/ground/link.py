@@ -74,6 +74,7 @@ class LinkStats:
     """Counters since the link was opened."""
 
     connections: int
+    attempts: int
     received: int
     status_sent: int
     published: int
@@ -132,6 +133,7 @@ class GroundLink:
         self._closing = False
         self._connected_event = asyncio.Event()
         self._connections = 0
+        self._attempts = 0
         self._received = 0
         self._status_seq = 0
         self._event_seq = 0
@@ -152,8 +154,9 @@ class GroundLink:
 
     @property
     def stats(self) -> LinkStats:
-        return LinkStats(connections=self._connections, received=self._received, status_sent=self._status_seq,
-                         published=self._published, dropped=self._dropped, last_error=self._last_error)
+        return LinkStats(connections=self._connections, attempts=self._attempts, received=self._received,
+                         status_sent=self._status_seq, published=self._published, dropped=self._dropped,
+                         last_error=self._last_error)
 
     def publish_event(self, text: str, *, kind: str = "runtime", phase: str | None = None) -> None:
         """Queue a human-readable event for the ``events`` topic. Never blocks, never raises on link trouble.
@@ -206,6 +209,7 @@ class GroundLink:
         outage_logged = False
         while True:
             self._state = LinkState.CONNECTING
+            self._attempts += 1
             try:
                 will = (self._topics.online, encode_online(False))
                 async with self._factory(self._settings, client_id=self._client_id, will=will) as session:

@@ -221,9 +221,12 @@ async def test_broker_restart_mid_flight(broker: Broker) -> None:  # noqa: F811
         broker.stop()
         await eventually(lambda: link.state is not LinkState.CONNECTED)
         # the flight goes on without the broker; its events wait in the bounded buffer
-        steps_at_outage = flight.step
+        steps_at_outage, attempts_at_outage = flight.step, link.stats.attempts
         await eventually(lambda: flight.step == STEPS)
-        assert flight.step > steps_at_outage and link.state is not LinkState.CONNECTED
+        assert flight.step > steps_at_outage
+        # stay down until the backoff has grown to its cap: the worst case for reconnecting
+        await eventually(lambda: link.stats.attempts >= attempts_at_outage + 5)
+        assert link.state is not LinkState.CONNECTED and link.stats.connections == 1
         broker.start()
         loop = asyncio.get_running_loop()
         t0 = loop.time()
@@ -231,10 +234,14 @@ async def test_broker_restart_mid_flight(broker: Broker) -> None:  # noqa: F811
         reconnect_s = loop.time() - t0
         flight.allow_landing()
         await asyncio.wait_for(flying, 20)
+        sent = link.stats.status_sent
+        await eventually(lambda: link.stats.status_sent >= sent + 2)  # one status at least after landing
     print(f"reconnected {reconnect_s:.2f} s after the broker restart")
 
     async with observing(broker, identifier="restart-observer", clean=False) as obs2:
         await obs2.until(lambda: any("phase DONE" in t for t in obs2.events("phase")))
+        await obs2.until(lambda: bool(obs2.of("status")))
+        assert obs2.of("status")[-1]["phase"] == "DONE"  # the status went on after the outage
     # Nothing the flight said was lost: what the observer did not see live, the broker kept for it.
     # QoS 1 is at-least-once, so an event in flight at the outage may arrive twice; seq tells.
     events = {e["seq"]: e for e in obs.of("events") + obs2.of("events")}
