@@ -136,6 +136,7 @@ class GroundLink:
         self._attempts = 0
         self._received = 0
         self._status_seq = 0
+        self._status_failed = False
         self._event_seq = 0
         self._published = 0
         self._dropped = 0
@@ -285,9 +286,12 @@ class GroundLink:
             try:
                 snap = self._core.status()
             except Exception:
-                # A broken status must not end the link (which also carries abort commands).
-                _log.exception("status() failed")
+                # A broken status must not end the link (which also carries abort commands); log it once.
+                if not self._status_failed:
+                    _log.exception("status() failed; status messages paused until it works again")
+                self._status_failed = True
             else:
+                self._status_failed = False
                 self._status_seq += 1
                 payload = encode_status(snap, vehicle=self._topics.vehicle, seq=self._status_seq,
                                         sent_s=self._clock())

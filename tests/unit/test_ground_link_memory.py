@@ -189,3 +189,24 @@ def test_watch_renders_each_message_kind() -> None:
         "[1] mission 'm' refused: a: b")
     assert render_message("uavdc/1/online", b'{"online": false}') == "[1] offline"
     assert render_message("uavdc/1/status", b"\x00junk") == "[1] status: unreadable payload (5 bytes)"
+
+
+async def test_a_failing_status_does_not_end_the_link(caplog: pytest.LogCaptureFixture) -> None:
+    class Flaky(Core):
+        def status(self) -> StatusSnapshot:
+            self.calls += 1
+            if self.calls <= 5:
+                raise RuntimeError("estimator not ready")
+            return StatusSnapshot(phase="IDLE")
+
+    clock, broker = FakeClock(), Broker()
+    core = Flaky()
+    async with GroundLink(SETTINGS, core, clock=clock, sleep=clock.sleep, session_factory=broker) as link:
+        await link.wait_connected()
+        await until(lambda: len(broker.sessions[0].on("uavdc/1/status")) >= 2)
+        assert link.state is LinkState.CONNECTED
+        broker.sessions[0].inbox.put_nowait(Incoming("uavdc/1/command", b'{"command": "abort"}', retain=False))
+        await until(lambda: len(broker.sessions[0].on("uavdc/1/events")) >= 1)
+    assert broker.sessions[0].on("uavdc/1/status")[0]["seq"] == 1
+    assert caplog.text.count("status() failed") == 1  # logged once, not at the status rate
+    assert broker.sessions[0].on("uavdc/1/events")[0]["text"] == "command abort accepted"
