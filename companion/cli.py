@@ -122,8 +122,11 @@ def _print_outcome(name: str, outcome: Any, summary: dict[str, Any] | None, out:
                      + ("" if s["servable"] else " (unservable)") for s in outcome.sensors)
     line = f"{name}: {'completed' if outcome.completed else 'NOT completed'} ({outcome.reason}); {bits}"
     if summary is not None:
-        line += (f"; time {summary.get('mission_time_s', float('nan')):.1f} s, "
-                 f"min clearance {summary.get('min_clearance_m', float('nan')):.1f} m")
+        t = summary.get("mission_time_s")
+        c = summary.get("min_clearance_m")
+        line += f"; time {t:.1f} s" if isinstance(t, int | float) else "; time n/a"
+        line += f", min clearance {c:.1f} m" if isinstance(c, int | float) else ", min clearance n/a"
+
     if out is not None:
         line += f"; record in {out}"
     print(line)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -57,10 +58,16 @@ AUTOPILOT_COMPONENT = 1
 # Arrival: Algorithm 5 stops replanning within ζ of the goal.
 GOAL_ZETA_M = 1.5
 GOAL_SPEED_MPS = 0.6
-# Replans start from the commanded state this far ahead, so the new spline is ready before it starts.
+# Replans start from the commanded state this far ahead (vehicle s), so the new spline is ready before
+# it starts; the lead grows with the measured replan latency (a slow machine or a sped-up SITL).
 REPLAN_LEAD_S = 0.25
+REPLAN_LEAD_MAX_S = 3.0
+# A plan adopted this long after its start still continues the commanded state closely (jerk·dt³/6).
+LATE_ADOPT_S = 0.5
 # Beyond this tracking error the replan starts from the measured state instead of the commanded one.
 REANCHOR_ERROR_M = 4.0
+# Corridors are cut against the jammer estimate inflated by this many position standard deviations.
+PLAN_SIGMA = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,6 +137,7 @@ class Companion:
         self._tasks: list[asyncio.Task[Any]] = []
         self._stack = contextlib.AsyncExitStack()
         self._replan_now = asyncio.Event()
+        self._latency_wall_s: list[float] = []
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -389,24 +397,42 @@ class Companion:
     # ------------------------------------------------------------------ planning
 
     def _planner_jammers(self, t_s: float) -> list[JammerEstimate]:
+        """Tracker estimates with the corridor inflation the planner uses (PLAN_SIGMA of the position σ).
+
+        The tracker's ``radius_m`` is 3σ. Jammers only limit the data rate, never safety (obstacles and
+        limits do not depend on them), and a shortfall is made up by the next replans (the data still
+        missing is measured), so corridors are cut against PLAN_SIGMA·σ: larger uncertainty still shrinks
+        the corridor, but a 100 m 3σ disc does not make every SN near a jammer unservable.
+        """
         if not self.mission.jammers:
             return []
         out: list[JammerEstimate] = self.tracker.estimates(t_s)
-        return out
+        return [dataclasses.replace(j, radius_m=j.radius_m * PLAN_SIGMA / 3.0) for j in out]
+
+    def replan_lead_s(self) -> float:
+        """How far ahead (vehicle s) a replan starts: 1.5x the recent worst latency, at least REPLAN_LEAD_S."""
+        recent = self._latency_wall_s[-10:]
+        if not recent:
+            return REPLAN_LEAD_S
+        return min(REPLAN_LEAD_MAX_S, max(REPLAN_LEAD_S, 1.5 * max(recent) * self.clock.time_scale))
 
     def _replan_start(self) -> VehicleState | None:
-        """Commanded state REPLAN_LEAD_S ahead (no jump), or the measured state if tracking is poor."""
+        """Commanded state a lead ahead (no jump), or the measured state if tracking is poor."""
         meas = self.measured_state()
         if meas is None or self.streamer is None:
             return None
-        t = self.clock.now() + REPLAN_LEAD_S
+        lead = self.replan_lead_s()
+        now = self.clock.now()
+        t = now + lead
         src = self.streamer.source
         if src is not None:
-            p, v, a = src.at(t)
-            err = float(np.linalg.norm(np.asarray(p) - meas.p))
+            # Tracking is judged now (commanded vs measured), then the commanded state is taken at the lead.
+            err = float(np.linalg.norm(np.asarray(src.at(now)[0]) - meas.p))
             if err <= REANCHOR_ERROR_M:
+                p, v, a = src.at(t)
                 return VehicleState(t_s=t, p=np.array(p), v=np.array(v), a=np.array(a))
-        return VehicleState(t_s=t, p=meas.p + meas.v * REPLAN_LEAD_S, v=meas.v, a=np.zeros(3))
+            self.events.emit("replan", f"tracking error {err:.1f} m: replanning from the measured state")
+        return VehicleState(t_s=t, p=meas.p + meas.v * lead, v=meas.v, a=np.zeros(3))
 
     async def _replan_once(self) -> bool:
         """One receding-horizon step; True when a new valid trajectory was adopted."""
@@ -415,7 +441,10 @@ class Companion:
         if start is None:
             return False
         jammers = self._planner_jammers(start.t_s)
-        outcome = await self.worker.replan(start, jammers, self.bits_remaining())
+        loop = asyncio.get_running_loop()
+        t_sent = loop.time()
+        outcome = await self.worker.replan(start, jammers, self._planner_bits())
+        self._latency_wall_s = [*self._latency_wall_s[-19:], loop.time() - t_sent]
         self.replans += 1
         if isinstance(outcome, ReplanFailure):
             self.replans_failed += 1
@@ -424,15 +453,17 @@ class Companion:
             return False
         res = outcome.result
         self.solve_ms.append(res.stats.ms)
-        self._note_unservable(res)
+        if self._note_unservable(res):
+            self._replan_now.set()  # the set of SNs to serve changed: plan again at once
         self._write_planner_log(start, res, jammers, outcome)
         if not res.feasible:
             self.replans_failed += 1
             self.events.emit("replan", "infeasible: " + "; ".join(res.reasons[:3]) + "; keeping the last trajectory")
             return False
         now = self.clock.now()
-        if now > start.t_s + 1.0:  # arrived long after its start: continuing from it would jump
-            self.events.emit("replan", f"late by {now - start.t_s:.2f} s; discarded")
+        if now > start.t_s + LATE_ADOPT_S:  # arrived long after its start: continuing from it would jump
+            self.events.emit("replan", f"late by {now - start.t_s:.2f} s; discarded (lead now "
+                                       f"{self.replan_lead_s():.2f} s)")
             return False
         tr = res.trajectory
         spline = UniformBSpline.from_points(tr.p, float(tr.t_s[0]), tr.slot_s, start_state=(start.p, start.v, start.a))
@@ -442,15 +473,26 @@ class Companion:
             self.streamer.set_source(SplineSource(spline, plan_id=self.plan_id))
         return True
 
-    def _note_unservable(self, res: PlanResult) -> None:
+    def _planner_bits(self) -> np.ndarray:
+        """Data still missing, with SNs that are unservable now left out (skipped, not demanded)."""
+        bits = self.bits_remaining()
+        bits[list(self.unservable)] = 0.0
+        return bits
+
+    def _note_unservable(self, res: PlanResult) -> bool:
+        """Track which SNs have no corridor now; True when that set changed."""
+        changed = False
         for c in res.corridors:
             if isinstance(c, Unservable) and self.bits_remaining()[c.sensor_index] > 0:
                 if c.sensor_index not in self.unservable:
-                    self.events.emit("sensor", f"{c.sensor_id} unservable: {c.reason}")
+                    self.events.emit("sensor", f"{c.sensor_id} unservable: {c.reason}; skipping it for now")
+                    changed = True
                 self.unservable[c.sensor_index] = c.reason
             elif isinstance(c, Corridor) and c.sensor_index in self.unservable:
                 self.events.emit("sensor", f"{c.sensor_id} servable again")
                 del self.unservable[c.sensor_index]
+                changed = True
+        return changed
 
     def _write_planner_log(self, start: VehicleState, res: PlanResult | None, jammers: list[JammerEstimate],
                            outcome: ReplanOutcome | ReplanFailure) -> None:
@@ -484,7 +526,7 @@ class Companion:
     async def _replan_loop(self) -> None:
         period = 1.0 / self.mission.planner.replan_hz
         while True:
-            if self.events.phase in (Phase.TAKEOFF, Phase.COLLECT, Phase.TRANSIT) and self._in_control:
+            if self.events.phase in (Phase.COLLECT, Phase.TRANSIT) and self._in_control:
                 try:
                     await self._replan_once()
                 except Exception as exc:  # planner trouble never ends the flight
@@ -636,9 +678,13 @@ class Companion:
                 if self._arrived():
                     break
                 self.events.enter(self._collect_phase())
-            if limit is None and self.last_plan is not None:
-                limit = max(120.0, 3.0 * self.last_plan.trajectory.n_slots * self.last_plan.trajectory.slot_s)
-            if limit is not None and self.clock.now() - t_start > limit:
+            if limit is None:
+                # No explicit limit: three times the first valid plan's duration, or 10 minutes without one.
+                plan = self.last_plan
+                bound = 3.0 * plan.trajectory.n_slots * plan.trajectory.slot_s if plan is not None else 600.0
+                if self.clock.now() - t_start > max(120.0, bound):
+                    raise VehicleError(f"mission not finished after {self.clock.now() - t_start:.0f} s")
+            elif self.clock.now() - t_start > limit:
                 raise VehicleError(f"mission not finished after {limit:.0f} s")
         self.events.enter(Phase.LAND, "at the goal")
         self._mode_change_expected = True
