@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import io
 import json
+import random
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -15,6 +17,7 @@ from ground_fake import FakeFlight, fly, reference_outcome
 from mosquitto import Broker, broker  # noqa: F401  (fixture)
 
 from companion.errors import GroundLinkError
+from companion.ground.backoff import Backoff
 from companion.ground.client import open_session
 from companion.ground.link import GroundLink, LinkState
 from companion.ground.payloads import MAX_PAYLOAD_BYTES, Command
@@ -278,8 +281,6 @@ async def test_upload_to_unreachable_broker_fails(broker: Broker) -> None:  # no
 
 
 async def test_watch_prints_status_events_and_acks(broker: Broker) -> None:  # noqa: F811
-    import io
-
     flight = FakeFlight(steps=STEPS)
     out = io.StringIO()
     async with GroundLink(settings(broker), flight, status_hz=20.0) as link:
@@ -299,3 +300,23 @@ async def test_watch_prints_status_events_and_acks(broker: Broker) -> None:  # n
     assert "[v1] event command: command rejected: unknown command 'warp'" in text
     assert "[v1] mission 'paper-dynamic-jamming' accepted" in text
     assert "[v1] online" in text
+
+
+async def test_watch_survives_a_broker_restart(broker: Broker) -> None:  # noqa: F811
+    out = io.StringIO()
+    flight = FakeFlight(steps=STEPS)
+    async with GroundLink(settings(broker), flight, status_hz=20.0) as link:
+        await asyncio.wait_for(link.wait_connected(), 10)
+        watcher = asyncio.create_task(watch(settings(broker), out=out, duration_s=30,
+                                            backoff=Backoff(max_s=0.5, rng=random.Random(2))))
+        await eventually(lambda: "status #" in out.getvalue())
+        broker.stop()
+        await eventually(lambda: "connection lost" in out.getvalue())
+        broker.start()
+        await eventually(lambda: "reconnected to mqtt://" in out.getvalue())
+        await asyncio.wait_for(link.wait_connected(2), 5.0)
+        mark = len(out.getvalue())
+        await eventually(lambda: "status #" in out.getvalue()[mark:])  # the view is live again
+        watcher.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await watcher
