@@ -133,11 +133,34 @@ def _print_outcome(name: str, outcome: Any, summary: dict[str, Any] | None, out:
 
 
 def _report(out: Path) -> None:
+    from companion.review.report import review
+
+    result = review(out, out)
+    for note in result.notes:
+        print(f"review: {note}", file=sys.stderr)
+    print(f"report: {result.report}")
+
+
+def _cmd_review(args: argparse.Namespace) -> int:
+    from companion.review.report import review
+
+    paths = ([Path(args.path)] if args.path else []) + [Path(p) for p in args.compare or []]
+    if not paths:
+        raise UsageError("give a record directory or tlog, or --compare DIR...")
+    base = paths[0]
+    default_out = base if base.is_dir() else base.with_name(base.stem + "_review")
+    out = Path(args.out) if args.out else default_out
     try:
-        from companion.review.report import review
-    except ImportError:  # the review module ships with the review feature
-        return
-    review(out, out)
+        result = review(base, out, compare=paths[1:] or None)
+    except UavdcError as exc:
+        print(f"companion review: {exc}", file=sys.stderr)
+        return 2
+    for w in result.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    for note in result.notes:
+        print(f"note: {note}", file=sys.stderr)
+    print(f"report: {result.report} ({len(result.figures)} figures)")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -181,6 +204,17 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--system", type=int, default=1, help="the autopilot's MAVLink system id (default 1)")
     rn.add_argument("--quiet", action="store_true")
     rn.set_defaults(handler=_cmd_run)
+
+    rv = sub.add_parser("review", help="figures and an HTML report from a flight record or any tlog")
+    rv.add_argument("path", nargs="?", metavar="DIR|FILE.tlog")
+    rv.add_argument("--compare", nargs="+", metavar="DIR", help="overlay several flights")
+    rv.add_argument("--out", default=None, help="output directory (default: the record directory)")
+    rv.set_defaults(handler=_cmd_review)
+
+    from companion.ground.cli_support import add_upload_parser, add_watch_parser
+
+    add_upload_parser(sub)
+    add_watch_parser(sub)
     return p
 
 
