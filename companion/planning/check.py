@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from companion.mission import Mission
 from companion.planning.bspline import UniformBSpline
 from companion.planning.channel import Channel
+from companion.planning.obstacles import point_margins_m
 from companion.planning.types import SensorOutcome, Trajectory, VehicleState
 
 __all__ = ["END_POSITION_TOL_M", "END_SPEED_TOL_MPS", "LIMIT_TOL", "check_trajectory", "clearance_m", "spline_samples"]
@@ -56,21 +57,11 @@ def spline_samples(
 
 
 def clearance_m(points: FloatArray, mission: Mission) -> FloatArray:
-    """Per point, the margin of eq. (44) over all obstacles (>= 0 safe; inf without obstacles).
-
-    The margin to one obstacle is the larger of the horizontal gap beyond
-    radius + safe distance and the height above height + safe distance.
-    """
+    """Per point, the smallest margin of eq. (44) over all obstacles (>= 0 safe; inf without obstacles)."""
     pts = np.atleast_2d(np.asarray(points, dtype=float))
     if not mission.obstacles:
         return np.full(pts.shape[0], np.inf)
-    sd = mission.vehicle.safe_distance_m
-    centers = np.array([o.center for o in mission.obstacles], dtype=float)
-    radius = np.array([o.radius_m + sd for o in mission.obstacles])
-    top = np.array([o.height_m + sd for o in mission.obstacles])
-    horiz = np.linalg.norm(pts[:, None, :2] - centers[None], axis=2) - radius[None]
-    vert = pts[:, 2:3] - top[None]
-    return np.asarray(np.min(np.maximum(horiz, vert), axis=1), dtype=float)
+    return np.asarray(np.min(point_margins_m(pts, mission), axis=1), dtype=float)
 
 
 def _jammers_for(jammers: FloatArray, n_points: int) -> FloatArray:
