@@ -39,7 +39,7 @@ from companion.planning.types import JammerEstimate, PlanResult, SolveStats, Tra
 __all__ = ["DEFAULT_ZETA_M", "WARM_MAX_ITERS", "Replanner"]
 
 DEFAULT_ZETA_M = 1.0  # ζ of Algorithm 5: "arrived" radius around the goal
-WARM_MAX_ITERS = 2  # SCA iterations per warm replan (a cold plan uses planner.sca_max_iters)
+WARM_MAX_ITERS = 1  # SCA iterations per warm replan (a cold plan uses planner.sca_max_iters)
 AT_REST_MPS = 0.2
 
 
