@@ -129,6 +129,7 @@ class Companion:
         self._in_control = False  # True once the vehicle is in OFFBOARD/GUIDED by our request
         self._mode_change_expected = False
         self._pilot_took_over: str | None = None
+        self._landed_at_goal = False
         self._telemetry_lost_since: float | None = None
         self._resume_phase: Phase | None = None
         self._reengage_count = 0
@@ -465,6 +466,8 @@ class Companion:
             self.events.emit("replan", f"late by {now - start.t_s:.2f} s; discarded (lead now "
                                        f"{self.replan_lead_s():.2f} s)")
             return False
+        if not self._in_control:  # the vehicle left our mode while this plan was computed
+            return False
         tr = res.trajectory
         spline = UniformBSpline.from_points(tr.p, float(tr.t_s[0]), tr.slot_s, start_state=(start.p, start.v, start.a))
         self.plan_id += 1
@@ -656,8 +659,11 @@ class Companion:
                 with contextlib.suppress(Exception):
                     self.events.enter(Phase.ABORT, reason)
             return self._outcome(False, reason)
-        completed = self.events.phase == Phase.DONE and self._pilot_took_over is None
-        return self._outcome(completed, "mission complete" if completed else f"ended in {self.events.phase}")
+        completed = self._landed_at_goal and self._pilot_took_over is None
+        if completed:
+            return self._outcome(True, "mission complete")
+        why = f"pilot took over in {self._pilot_took_over}" if self._pilot_took_over else "returned to launch"
+        return self._outcome(False, why)
 
     async def _mission_loop(self) -> None:
         assert self.autopilot is not None and self.conn is not None and self.streamer is not None
@@ -692,6 +698,7 @@ class Companion:
         self.streamer.enabled = False
         self._in_control = False
         await self._wait_landed_or_timeout()
+        self._landed_at_goal = True
         self.events.enter(Phase.DONE, "landed and disarmed")
 
     async def _wait_landed_or_timeout(self) -> None:

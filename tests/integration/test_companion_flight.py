@@ -1,0 +1,193 @@
+"""Closed-loop flights: the companion against the SITL over real UDP, with failsafes.
+
+Flights run sped up (the SITL and the companion share the factor) so the suite fits CI;
+`test_simulate_cli_*` go through the real `companion simulate` command and its record.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from companion.mission import Mission, load_mission, parse_mission
+from companion.runtime.app import Companion, FlightOutcome, RuntimeConfig
+from companion.runtime.phases import Phase
+from sitl.server import Sitl
+
+ROOT = Path(__file__).resolve().parents[2]
+MISSIONS = ROOT / "missions"
+SPEEDUP = 5.0
+
+
+def _simulate(mission: Path, out: Path, *args: str, speedup: float = SPEEDUP, timeout: float = 600) -> dict[str, Any]:
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion", "simulate", str(mission), "--out", str(out), "--speedup", str(speedup),
+         "--quiet", "--no-report", *args],
+        capture_output=True, text=True, timeout=timeout,
+    )
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    summary["_returncode"] = proc.returncode
+    summary["_stdout"] = proc.stdout
+    return summary
+
+
+def _landed_xy(out: Path, mission: Mission) -> np.ndarray:
+    """Where the vehicle was at the end of the tlog, in the mission frame (independent of the summary)."""
+    from companion.frames import Geodetic, LocalFrame
+    from companion.review.tlog_reader import read_tlog
+
+    gp = read_tlog(out / "flight.tlog", ["GLOBAL_POSITION_INT"]).get("GLOBAL_POSITION_INT")
+    assert gp is not None
+    home = LocalFrame(Geodetic(mission.home.lat_deg, mission.home.lon_deg, mission.home.alt_m))
+    last = gp[-1]
+    p = home.mission_from_geodetic(Geodetic(last["lat"] * 1e-7, last["lon"] * 1e-7, last["alt"] * 1e-3))
+    return np.asarray(p[:2])
+
+
+def _assert_mission_done(summary: dict[str, Any], out: Path, mission: Mission) -> None:
+    assert summary["_returncode"] == 0, summary["_stdout"]
+    assert summary["completed"] is True
+    for s in summary["sensors"]:
+        assert s["bits_collected"] >= s["bits_required"], s
+    assert summary["min_clearance_m"] is None or summary["min_clearance_m"] >= 0.0
+    assert float(np.linalg.norm(_landed_xy(out, mission) - np.asarray(mission.goal[:2]))) <= 3.0
+
+
+def test_simulate_cli_paper_dynamic_px4(tmp_path: Path) -> None:
+    path = MISSIONS / "paper-dynamic-jamming.json"
+    summary = _simulate(path, tmp_path)
+    _assert_mission_done(summary, tmp_path, load_mission(path))
+    assert summary["replans"] >= 10
+    # Jamming shaped the plan: the record holds corridors cut by the two jammers.
+    lines = [json.loads(x) for x in (tmp_path / "planner.jsonl").read_text().splitlines()]
+    assert any(c.get("polygon") for ln in lines for c in ln["corridors"])
+
+
+def test_simulate_cli_paper_dynamic_ardupilot(tmp_path: Path) -> None:
+    path = MISSIONS / "paper-dynamic-jamming.json"
+    summary = _simulate(path, tmp_path, "--autopilot", "ardupilot")
+    _assert_mission_done(summary, tmp_path, load_mission(path))
+
+
+def test_simulate_cli_multi_sensor(tmp_path: Path) -> None:
+    path = MISSIONS / "multi-sensor.json"
+    summary = _simulate(path, tmp_path)
+    _assert_mission_done(summary, tmp_path, load_mission(path))
+
+
+def test_simulate_bad_mission_is_exit_2(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion", "simulate", str(ROOT / "tests/data/invalid/02-negative-sensor-power.json"),
+         "--out", str(tmp_path)], capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode == 2 and "tx_power_mw" in proc.stderr and "Traceback" not in proc.stderr
+
+
+# ---------------------------------------------------------------------------- failsafes, in-process
+
+
+async def _fly(mission: Mission, tmp_path: Path, inject: Any = None, *, autopilot: str = "px4",
+               timeout_s: float = 300.0, **cfg: Any) -> tuple[FlightOutcome, Companion, Sitl]:
+    async with Sitl(mission, listen=("127.0.0.1", 0), speedup=SPEEDUP, autopilot=autopilot, seed=3) as sitl:
+        config = RuntimeConfig(connect=(f"udpout:127.0.0.1:{sitl.port}",), out_dir=tmp_path, time_scale=SPEEDUP,
+                               **cfg)
+        async with Companion(mission, config) as companion:
+            task = asyncio.create_task(companion.fly())
+            if inject is not None:
+                await inject(sitl, companion, task)
+            outcome = await asyncio.wait_for(task, timeout_s)
+            return outcome, companion, sitl
+
+
+async def _wait_phase(companion: Companion, phases: set[Phase], timeout_s: float = 120.0) -> None:
+    async with asyncio.timeout(timeout_s):
+        while companion.events.phase not in phases:
+            await asyncio.sleep(0.02)
+
+
+def _kinds(companion: Companion) -> list[str]:
+    return [f"{e.kind}: {e.text}" for e in companion.events.history]
+
+
+async def test_uplink_dropped_3s_vehicle_holds_companion_reengages_and_completes(tmp_path: Path) -> None:
+    mission = load_mission(MISSIONS / "paper-no-jamming.json")
+
+    async def inject(sitl: Sitl, companion: Companion, task: Any) -> None:
+        await _wait_phase(companion, {Phase.TRANSIT, Phase.COLLECT})
+        await sitl.sleep(8.0)
+        sitl.faults.drop_up_for(3.0)
+        await sitl.wait_for(lambda t: t.mode != "OFFBOARD", 5.0)  # PX4 leaves OFFBOARD after COM_OF_LOSS_T
+
+    outcome, companion, sitl = await _fly(mission, tmp_path, inject)
+    events = _kinds(companion)
+    assert any("fell back" in e for e in events), events
+    assert any("back in control" in e for e in events), events
+    assert outcome.completed, (outcome.reason, events[-10:])
+
+
+async def test_telemetry_lost_holds_then_rtl(tmp_path: Path) -> None:
+    mission = load_mission(MISSIONS / "paper-no-jamming.json")
+    phases: list[Phase] = []
+
+    async def inject(sitl: Sitl, companion: Companion, task: Any) -> None:
+        companion.events.subscribe(lambda ev: phases.append(ev.phase))
+        await _wait_phase(companion, {Phase.TRANSIT, Phase.COLLECT})
+        await sitl.sleep(5.0)
+        sitl.block_telemetry(20.0)  # longer than rtl_after_s (10 s)
+        await _wait_phase(companion, {Phase.RTL}, timeout_s=60)
+        held = sitl.truth.position_xyh
+        assert held[2] > 5.0  # still flying while the companion decided
+
+    outcome, companion, sitl = await _fly(mission, tmp_path, inject, timeout_s=400)
+    events = _kinds(companion)
+    hold_i = next(i for i, e in enumerate(events) if "-> HOLD" in e)
+    rtl_i = next(i for i, e in enumerate(events) if "-> RTL" in e)
+    assert hold_i < rtl_i
+    assert not outcome.completed and outcome.phase in (Phase.DONE, Phase.RTL)
+    # The SITL obeyed the blind RTL: it went home and landed near the start.
+    t = sitl.truth
+    assert not t.armed
+    assert math.hypot(t.position_xyh[0] - mission.start[0], t.position_xyh[1] - mission.start[1]) < 5.0
+
+
+async def test_third_party_mode_switch_stops_commanding(tmp_path: Path) -> None:
+    mission = load_mission(MISSIONS / "paper-no-jamming.json")
+    counts: dict[str, int] = {}
+
+    async def inject(sitl: Sitl, companion: Companion, task: Any) -> None:
+        await _wait_phase(companion, {Phase.TRANSIT, Phase.COLLECT})
+        await sitl.sleep(5.0)
+        sitl.set_mode_external("POSCTL")
+        await _wait_phase(companion, {Phase.ABORT}, timeout_s=30)
+        assert companion.streamer is not None
+        counts["at_abort"] = companion.streamer.sent
+        await sitl.sleep(5.0)
+        counts["later"] = companion.streamer.sent
+        task.cancel()
+
+    with pytest.raises(asyncio.CancelledError):
+        await _fly(mission, tmp_path, inject)
+    assert counts["later"] - counts["at_abort"] <= 2  # at most a tick in flight when it stopped
+
+
+async def test_jammer_parked_on_sensor_is_unservable_and_mission_goes_to_goal(tmp_path: Path) -> None:
+    raw = json.loads((MISSIONS / "paper-static-jamming.json").read_text())
+    sn = raw["sensors"][0]["position"]
+    raw["jammers"][0]["prior"] = sn[:2]
+    raw["sim"]["jammer_motion"]["j1"] = {"type": "static", "position": sn[:2]}
+    mission = parse_mission(raw)
+    outcome, companion, sitl = await _fly(mission, tmp_path)
+    assert outcome.completed, outcome.reason
+    s = outcome.sensors[0]
+    assert s["servable"] is False and s["reason"] and "jammer" in s["reason"]
+    t = sitl.truth
+    assert math.hypot(t.position_xyh[0] - mission.goal[0], t.position_xyh[1] - mission.goal[1]) < 3.0
