@@ -25,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import itertools
 import json
 import logging
 import math
@@ -130,6 +131,7 @@ class Companion:
         self._mode_change_expected = False
         self._pilot_took_over: str | None = None
         self._landed_at_goal = False
+        self._operator_hold = False
         self._telemetry_lost_since: float | None = None
         self._resume_phase: Phase | None = None
         self._reengage_count = 0
@@ -404,10 +406,13 @@ class Companion:
         limits do not depend on them), and a shortfall is made up by the next replans (the data still
         missing is measured), so corridors are cut against PLAN_SIGMA·σ: larger uncertainty still shrinks
         the corridor, but a 100 m 3σ disc does not make every SN near a jammer unservable.
+        A jammer the tracker has no fix for yet (no prior, not yet triangulated) is left out: its
+        "anywhere in the box" placeholder would make every SN unservable, while the data actually
+        received (SENSOR_LINK) keeps the plan honest until a fix arrives.
         """
         if not self.mission.jammers:
             return []
-        out: list[JammerEstimate] = self.tracker.estimates(t_s)
+        out: list[JammerEstimate] = self.tracker.known_estimates(t_s)
         return [dataclasses.replace(j, radius_m=j.radius_m * PLAN_SIGMA / 3.0) for j in out]
 
     def replan_lead_s(self) -> float:
@@ -529,7 +534,7 @@ class Companion:
     async def _replan_loop(self) -> None:
         period = 1.0 / self.mission.planner.replan_hz
         while True:
-            if self.events.phase in (Phase.COLLECT, Phase.TRANSIT) and self._in_control:
+            if self.events.phase in (Phase.COLLECT, Phase.TRANSIT) and self._in_control and not self._operator_hold:
                 try:
                     await self._replan_once()
                 except Exception as exc:  # planner trouble never ends the flight
@@ -662,7 +667,8 @@ class Companion:
         completed = self._landed_at_goal and self._pilot_took_over is None
         if completed:
             return self._outcome(True, "mission complete")
-        why = f"pilot took over in {self._pilot_took_over}" if self._pilot_took_over else "returned to launch"
+        why = f"pilot took over in {self._pilot_took_over}" if self._pilot_took_over else \
+            f"ended in {self.events.phase} without landing at the goal"
         return self._outcome(False, why)
 
     async def _mission_loop(self) -> None:
@@ -675,22 +681,20 @@ class Companion:
             if phase == Phase.ABORT:
                 await self._wait_landed_or_timeout()
                 return
-            if phase == Phase.RTL:
+            if phase in (Phase.RTL, Phase.LAND):
                 await self._wait_landed_or_timeout()
                 with contextlib.suppress(Exception):
-                    self.events.enter(Phase.DONE, "landed after RTL")
+                    self.events.enter(Phase.DONE, f"landed after {phase}")
                 return
+            if phase == Phase.HOLD and self._operator_hold:
+                continue  # holding on the operator's word until rtl/land
             if phase in (Phase.COLLECT, Phase.TRANSIT):
                 if self._arrived():
                     break
                 self.events.enter(self._collect_phase())
             if limit is None:
-                # No explicit limit: three times the first valid plan's duration, or 10 minutes without one.
-                plan = self.last_plan
-                bound = 3.0 * plan.trajectory.n_slots * plan.trajectory.slot_s if plan is not None else 600.0
-                if self.clock.now() - t_start > max(120.0, bound):
-                    raise VehicleError(f"mission not finished after {self.clock.now() - t_start:.0f} s")
-            elif self.clock.now() - t_start > limit:
+                limit = self._default_mission_limit_s()
+            if self.clock.now() - t_start > limit:
                 raise VehicleError(f"mission not finished after {limit:.0f} s")
         self.events.enter(Phase.LAND, "at the goal")
         self._mode_change_expected = True
@@ -700,6 +704,14 @@ class Companion:
         await self._wait_landed_or_timeout()
         self._landed_at_goal = True
         self.events.enter(Phase.DONE, "landed and disarmed")
+
+    def _default_mission_limit_s(self) -> float:
+        """Three times a generous mission length: the tour at half speed plus every dwell at r_th."""
+        m = self.mission
+        pts = [m.start[:2], *[s.position[:2] for s in m.sensors], m.goal[:2]]
+        tour = sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
+        dwell = sum(s.data_bits for s in m.sensors) / m.radio.min_rate_bps
+        return 3.0 * (tour / (0.5 * m.vehicle.v_max_mps) + dwell) + 120.0
 
     async def _wait_landed_or_timeout(self) -> None:
         def landed() -> bool:
@@ -718,6 +730,68 @@ class Companion:
                             "bits_required": s.data_bits, "bits_collected": float(self.bits_received[i])})
         return FlightOutcome(completed=completed, reason=reason, phase=self.events.phase, sensors=sensors,
                              events=list(self.events.history))
+
+    # ------------------------------------------------------------------ operator commands
+
+    def request(self, command: str) -> str | None:
+        """An operator command while flying: 'abort' (hold here), 'rtl', 'land'. None = accepted, else why not.
+
+        The companion stays the one commanding the vehicle: it asks the autopilot for the mode and stops
+        streaming setpoints, exactly as for its own failsafes.
+        """
+        phase = self.events.phase
+        if phase in (Phase.IDLE, Phase.DONE):
+            return f"not flying ({phase})"
+        if self.conn is None or self.autopilot is None:
+            return "no vehicle yet"
+        if command == "abort":
+            if phase in (Phase.ABORT, Phase.RTL, Phase.LAND):
+                return f"already in {phase}"
+            if self.streamer is not None:
+                st = self.measured_state()
+                if st is not None:
+                    self.streamer.set_source(HoldSource((float(st.p[0]), float(st.p[1]), float(st.p[2]))))
+            self.events.enter(Phase.HOLD, "operator abort: holding position")
+            self._operator_hold = True
+            return None
+        if command in ("rtl", "land"):
+            if phase in (Phase.RTL, Phase.LAND):
+                return f"already in {phase}"
+            target = Phase.RTL if command == "rtl" else Phase.LAND
+            self.events.enter(target, f"operator {command}")
+            self._mode_change_expected = True
+            self._in_control = False
+            if self.streamer is not None:
+                self.streamer.enabled = False
+            action = self.autopilot.rtl if command == "rtl" else self.autopilot.land
+            self._spawn(self._operator_action(action, command), f"operator-{command}")
+            return None
+        return f"unknown command '{command}'"
+
+    async def _operator_action(self, action: Any, name: str) -> None:
+        assert self.conn is not None
+        try:
+            await action(self.conn)
+        except UavdcError as exc:
+            self.events.emit("command", f"{name} failed: {exc}")
+
+    def status(self) -> dict[str, Any]:
+        """A JSON-able snapshot for the ground link and progress displays."""
+        st = self.measured_state()
+        t = self.clock.now()
+        jams = self._planner_jammers(t) if self.tracker is not None else []
+        return {
+            "phase": str(self.events.phase),
+            "mission": self.mission.name,
+            "t_s": round(t, 2),
+            "position_m": None if st is None else [round(float(x), 2) for x in st.p],
+            "velocity_mps": None if st is None else [round(float(x), 2) for x in st.v],
+            "sensors": [{"id": s.id, "bits_received": int(self.bits_received[i]), "bits_required": s.data_bits,
+                         "servable": i not in self.unservable} for i, s in enumerate(self.mission.sensors)],
+            "jammers": [{"id": self.mission.jammers[j.index].id, "position": [round(float(x), 1) for x in j.position],
+                         "radius_m": round(float(j.radius_m), 1)} for j in jams],
+            "solve_ms": round(self.solve_ms[-1], 2) if self.solve_ms else None,
+        }
 
     # ------------------------------------------------------------------ progress
 
