@@ -69,6 +69,10 @@ LATE_ADOPT_S = 0.5
 REANCHOR_ERROR_M = 4.0
 # Corridors are cut against the jammer estimate inflated by this many position standard deviations.
 PLAN_SIGMA = 1.0
+# A skipped SN is taken back after this many replans in a row found a corridor for it.
+SERVABLE_AGAIN_REPLANS = 3
+# At the goal, wait this long (vehicle s) for SNs that still miss data but are unservable now.
+UNSERVABLE_WAIT_S = 60.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,6 +118,8 @@ class Companion:
         self.bits_required = np.array([s.data_bits for s in mission.sensors], dtype=float)
         self.bits_received = np.zeros(k)
         self.unservable: dict[int, str] = {}
+        self._corridor_streak: dict[int, int] = {}
+        self._goal_wait_since: float | None = None
         self.target = (config.target_system, AUTOPILOT_COMPONENT)
         self.conn: MavConnection | None = None
         self.autopilot: Autopilot | None = None
@@ -488,18 +494,28 @@ class Companion:
         return bits
 
     def _note_unservable(self, res: PlanResult) -> bool:
-        """Track which SNs have no corridor now; True when that set changed."""
+        """Track which SNs have no corridor now; True when that set changed.
+
+        An SN is skipped as soon as a replan finds no corridor for it, and taken back only after
+        SERVABLE_AGAIN_REPLANS replans in a row found one: a corridor that flickers with the jammer
+        estimates must not make the vehicle turn back and forth between targets.
+        """
         changed = False
+        rem = self.bits_remaining()
         for c in res.corridors:
-            if isinstance(c, Unservable) and self.bits_remaining()[c.sensor_index] > 0:
-                if c.sensor_index not in self.unservable:
+            i = c.sensor_index
+            if isinstance(c, Unservable) and rem[i] > 0:
+                self._corridor_streak[i] = 0
+                if i not in self.unservable:
                     self.events.emit("sensor", f"{c.sensor_id} unservable: {c.reason}; skipping it for now")
                     changed = True
-                self.unservable[c.sensor_index] = c.reason
-            elif isinstance(c, Corridor) and c.sensor_index in self.unservable:
-                self.events.emit("sensor", f"{c.sensor_id} servable again")
-                del self.unservable[c.sensor_index]
-                changed = True
+                self.unservable[i] = c.reason
+            elif isinstance(c, Corridor) and i in self.unservable:
+                self._corridor_streak[i] = self._corridor_streak.get(i, 0) + 1
+                if self._corridor_streak[i] >= SERVABLE_AGAIN_REPLANS:
+                    self.events.emit("sensor", f"{c.sensor_id} servable again")
+                    del self.unservable[i]
+                    changed = True
         return changed
 
     def _write_planner_log(self, start: VehicleState, res: PlanResult | None, jammers: list[JammerEstimate],
@@ -638,13 +654,33 @@ class Companion:
         return Phase.TRANSIT
 
     def _arrived(self) -> bool:
+        """Algorithm 5's stop: within ζ of the goal, at rest, and no SN left that could still be served.
+
+        SNs still missing data but unservable now are waited for at the goal for UNSERVABLE_WAIT_S
+        (a moving jammer may clear), then given up and reported.
+        """
         st = self.measured_state()
         if st is None:
             return False
         goal = np.asarray(self.mission.goal)
-        done_or_skipped = all(r <= 0 or i in self.unservable for i, r in enumerate(self.bits_remaining()))
-        return (done_or_skipped and float(np.linalg.norm(st.p - goal)) <= GOAL_ZETA_M
-                and float(np.linalg.norm(st.v)) <= GOAL_SPEED_MPS)
+        at_goal = (float(np.linalg.norm(st.p - goal)) <= GOAL_ZETA_M
+                   and float(np.linalg.norm(st.v)) <= GOAL_SPEED_MPS)
+        missing = [i for i, r in enumerate(self.bits_remaining()) if r > 0]
+        if not at_goal or any(i not in self.unservable for i in missing):
+            self._goal_wait_since = None
+            return False
+        if not missing:
+            return True
+        now = self.clock.now()
+        if self._goal_wait_since is None:
+            self._goal_wait_since = now
+            names = ", ".join(self.mission.sensors[i].id for i in missing)
+            self.events.emit("sensor", f"at the goal; waiting up to {UNSERVABLE_WAIT_S:.0f} s for {names}")
+        if now - self._goal_wait_since >= UNSERVABLE_WAIT_S:
+            names = ", ".join(self.mission.sensors[i].id for i in missing)
+            self.events.emit("sensor", f"giving up on {names}: still unservable")
+            return True
+        return False
 
     async def fly(self) -> FlightOutcome:
         """Fly the mission; returns the outcome (never raises for flight events)."""
