@@ -87,8 +87,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.speedup <= 0:
         raise UsageError("--speedup must be > 0")
     out = Path(args.out)
-    outcome, summary = simulate(Path(args.mission), mission, out, speedup=args.speedup, autopilot=args.autopilot,
-                                progress=None if args.quiet else sys.stderr)
+    if args.mqtt is not None:
+        from companion.ground.cli_support import settings_from_args
+        from companion.runtime.supervisor import simulate_with_ground
+
+        record = simulate_with_ground(Path(args.mission), mission, out, settings_from_args(args, vehicle="1"),
+                                      speedup=args.speedup, autopilot=args.autopilot,
+                                      progress=None if args.quiet else sys.stderr)
+        outcome, summary = record.outcome, record.summary
+    else:
+        outcome, summary = simulate(Path(args.mission), mission, out, speedup=args.speedup,
+                                    autopilot=args.autopilot, progress=None if args.quiet else sys.stderr)
     _print_outcome(mission.name, outcome, summary, out)
     if not args.no_report:
         _report(out)
@@ -102,9 +111,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from companion.runtime.app import RuntimeConfig
     from companion.runtime.simulate import fly_and_record
 
-    if args.mission is None:
-        raise UsageError("--mission is required (mission upload over MQTT is not available in this version)")
-    mission = load_mission(args.mission)
+    if args.mission is None and args.mqtt is None:
+        raise UsageError("give --mission, or --mqtt to receive missions from the ground")
+    mission = load_mission(args.mission) if args.mission is not None else None
     from companion.link.url import parse_link_url
 
     for url in args.connect:
@@ -112,9 +121,31 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else None
     config = RuntimeConfig(connect=tuple(args.connect), out_dir=out, target_system=args.system,
                            progress=None if args.quiet else sys.stderr)
+    if args.mqtt is not None:
+        return _run_with_ground(args, config, mission)
+    assert mission is not None
     outcome, summary = asyncio.run(fly_and_record(mission, config))
     _print_outcome(mission.name, outcome, summary, out)
     return 0 if outcome.completed else 1
+
+
+def _run_with_ground(args: argparse.Namespace, config: Any, mission: Any) -> int:
+    """``run --mqtt``: with --mission fly it at once, else serve missions from the ground until interrupted."""
+    import asyncio
+
+    from companion.ground.cli_support import settings_from_args
+    from companion.runtime.supervisor import serve_ground
+
+    settings = settings_from_args(args, vehicle=str(args.system))
+    try:
+        records = asyncio.run(serve_ground(config, settings, mission=mission))
+    except KeyboardInterrupt:
+        if mission is not None:
+            raise
+        return 0  # serving missions ends on the operator's Ctrl-C
+    for r in records:
+        _print_outcome(r.mission, r.outcome, r.summary, r.out_dir)
+    return 0 if all(r.outcome.completed for r in records) else 1
 
 
 def _print_outcome(name: str, outcome: Any, summary: dict[str, Any] | None, out: Path | None) -> None:
@@ -164,6 +195,8 @@ def _cmd_review(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from companion.ground.cli_support import add_mqtt_options, add_upload_parser, add_watch_parser
+
     p = argparse.ArgumentParser(
         prog="companion",
         description="uavdc flight companion: UAV data collection from ground sensor nodes under jamming.",
@@ -193,6 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4")
     sm.add_argument("--no-report", action="store_true", help="skip the HTML report")
     sm.add_argument("--quiet", action="store_true", help="no progress line")
+    add_mqtt_options(sm, required=False, vehicle_help="vehicle id on the ground link (default: 1)")
     sm.set_defaults(handler=_cmd_simulate)
 
     rn = sub.add_parser("run", help="fly a mission against a real autopilot (and payload links)")
@@ -203,6 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--out", default=None, help="flight record directory")
     rn.add_argument("--system", type=int, default=1, help="the autopilot's MAVLink system id (default 1)")
     rn.add_argument("--quiet", action="store_true")
+    add_mqtt_options(rn, required=False)
     rn.set_defaults(handler=_cmd_run)
 
     rv = sub.add_parser("review", help="figures and an HTML report from a flight record or any tlog")
@@ -210,8 +245,6 @@ def build_parser() -> argparse.ArgumentParser:
     rv.add_argument("--compare", nargs="+", metavar="DIR", help="overlay several flights")
     rv.add_argument("--out", default=None, help="output directory (default: the record directory)")
     rv.set_defaults(handler=_cmd_review)
-
-    from companion.ground.cli_support import add_upload_parser, add_watch_parser
 
     add_upload_parser(sub)
     add_watch_parser(sub)
