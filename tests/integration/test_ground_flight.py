@@ -11,7 +11,9 @@ import asyncio
 import contextlib
 import itertools
 import json
+import signal
 import socket
+import sys
 import time
 from collections import Counter
 from collections.abc import AsyncIterator
@@ -51,15 +53,16 @@ class Observer:
     """A ground station: every status, event and ack of the vehicle, reconnecting (persistent session)
     when the broker goes away so nothing sent with QoS 1 is missed."""
 
-    def __init__(self, b: Broker, identifier: str) -> None:
+    def __init__(self, b: Broker, identifier: str, topics: Topics = TOPICS) -> None:
         self.broker = b
+        self.topics = topics
         self.identifier = identifier
         self.messages: list[tuple[str, dict[str, Any]]] = []
         self._arrived = asyncio.Event()
         self.subscribed = asyncio.Event()
 
     def of(self, suffix: str) -> list[dict[str, Any]]:
-        return [doc for topic, doc in self.messages if topic == f"{TOPICS.root}/{suffix}"]
+        return [doc for topic, doc in self.messages if topic == f"{self.topics.root}/{suffix}"]
 
     def airborne_status(self) -> list[dict[str, Any]]:
         return [s for s in self.of("status") if s["phase"] in AIRBORNE]
@@ -75,7 +78,8 @@ class Observer:
             try:
                 async with aiomqtt.Client(self.broker.host, self.broker.port, identifier=self.identifier,
                                           clean_session=False) as client:
-                    for topic in (TOPICS.status, TOPICS.events, TOPICS.mission_ack):
+                    t = self.topics
+                    for topic in (t.status, t.events, t.mission_ack, t.online):
                         await client.subscribe(topic, qos=1)
                     self.subscribed.set()
                     async for msg in client.messages:
@@ -87,8 +91,8 @@ class Observer:
 
 
 @asynccontextmanager
-async def observing(b: Broker, identifier: str) -> AsyncIterator[Observer]:
-    obs = Observer(b, identifier)
+async def observing(b: Broker, identifier: str, topics: Topics = TOPICS) -> AsyncIterator[Observer]:
+    obs = Observer(b, identifier, topics)
     task = asyncio.create_task(obs.run())
     try:
         await asyncio.wait_for(obs.subscribed.wait(), 10)  # subscribed before anything is sent
@@ -265,3 +269,48 @@ async def test_abort_before_takeoff_cancels_the_flight(broker: Broker, tmp_path:
     assert "command abort accepted" in texts
     assert not record.outcome.completed and "before take-off" in record.outcome.reason
     assert sup.state is SupervisorState.IDLE and sup.mission is None
+
+
+def _companion(*args: str) -> list[str]:
+    return [sys.executable, "-m", "companion", *args]
+
+
+async def test_cli_simulate_with_mqtt(broker: Broker, tmp_path: Path) -> None:  # noqa: F811
+    """``companion simulate --mqtt``: the same flight and record as without, plus status and events."""
+    out = tmp_path / "sim"
+    async with observing(broker, "ground-5") as obs:
+        proc = await asyncio.create_subprocess_exec(
+            *_companion("simulate", str(MISSION), "--out", str(out), "--speedup", str(SPEEDUP), "--quiet",
+                        "--no-report", "--mqtt", broker.url, "--vehicle", VEHICLE),
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+        stdout, stderr = await asyncio.wait_for(proc.communicate(), 100)
+        assert proc.returncode == 0, stderr.decode()[-3000:]
+        await obs.until(lambda: any("idle, ready" in e["text"] for e in obs.of("events")))
+    assert "paper-no-jamming: completed" in stdout.decode()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is True and (out / "flight.tlog").is_file()
+    texts = [e["text"] for e in obs.of("events")]
+    # the companion's own events, from the state machine, reached the ground
+    assert sum(1 for e in summary["events"] if e["text"] in texts) == len(summary["events"])
+    assert {"TAKEOFF", "LAND"} <= {s["phase"] for s in obs.of("status")}
+
+
+async def test_cli_run_with_mqtt_waits_for_a_mission(broker: Broker, tmp_path: Path) -> None:  # noqa: F811
+    """``companion run --mqtt`` without ``--mission``: idle on the ground link (vehicle id = the system id),
+    accepts a mission, ends cleanly on Ctrl-C."""
+    async with observing(broker, "ground-6", Topics("3")) as obs:
+        proc = await asyncio.create_subprocess_exec(
+            *_companion("run", "--connect", "udpout:127.0.0.1:9", "--mqtt", broker.url, "--system", "3"),
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+        try:
+            await obs.until(lambda: any(s["state"] == "idle" for s in obs.of("status")), timeout_s=20)
+            code, ack = await upload(MqttSettings.from_cli(broker.url, vehicle="3", env={}), MISSION, timeout_s=10)
+            assert (code, ack["accepted"]) == (0, True)
+            await obs.until(lambda: any(s["state"] == "ready" and s["mission"] == "paper-no-jamming"
+                                        for s in obs.of("status")), timeout_s=10)
+        finally:
+            proc.send_signal(signal.SIGINT)
+            _, stderr = await asyncio.wait_for(proc.communicate(), 20)
+        await obs.until(lambda: obs.of("online")[-1] == {"online": False}, timeout_s=10)
+    assert proc.returncode == 0, stderr.decode()[-3000:]
+    assert "Traceback" not in stderr.decode()
