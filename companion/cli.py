@@ -119,8 +119,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for url in args.connect:
         parse_link_url(url)  # bad URLs are bad input (exit 2) before anything starts
     out = Path(args.out) if args.out else None
+    if args.time_scale <= 0:
+        raise UsageError("--time-scale must be > 0")
     config = RuntimeConfig(connect=tuple(args.connect), out_dir=out, target_system=args.system,
-                           progress=None if args.quiet else sys.stderr)
+                           time_scale=args.time_scale, progress=None if args.quiet else sys.stderr)
     if args.mqtt is not None:
         return _run_with_ground(args, config, mission)
     assert mission is not None
@@ -236,6 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--mission", default=None, metavar="MISSION")
     rn.add_argument("--out", default=None, help="flight record directory")
     rn.add_argument("--system", type=int, default=1, help="the autopilot's MAVLink system id (default 1)")
+    rn.add_argument("--time-scale", type=float, default=1.0, metavar="K",
+                    help="the autopilot is a simulator running K x real time (default 1: a real vehicle)")
     rn.add_argument("--quiet", action="store_true")
     add_mqtt_options(rn, required=False)
     rn.set_defaults(handler=_cmd_run)

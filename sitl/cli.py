@@ -34,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--position-noise-m", type=float, default=0.0, help="1-sigma noise on reported positions")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     p.add_argument("--payloads-only", action="store_true", help="serve only SENSOR_LINK and JAMMER_BEARING")
+    p.add_argument("--no-payloads", action="store_true",
+                   help="the autopilot alone, no radio or bearing sensor (pair with a --payloads-only instance)")
     p.add_argument("--vehicle", default=None, help="autopilot URL for --payloads-only (udpout:H:P or udpin:H:P)")
     g = p.add_argument_group("faults (override mission sim.faults)")
     g.add_argument("--loss", type=float, default=None)
@@ -98,6 +100,7 @@ async def _run(args: argparse.Namespace) -> int:
         faults=_faults(mission, args),
         position_noise_m=args.position_noise_m,
         peers=[_host_port(p) for p in args.peer],
+        payloads=not args.no_payloads,
     ) as sitl:
         print(f"uavdc-sitl: {args.autopilot} on udp:{listen[0]}:{sitl.port}", file=sys.stderr, flush=True)
         if args.duration is not None:

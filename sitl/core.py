@@ -95,8 +95,11 @@ class SimCore:
         heartbeat_period_s: float = 1.0,
         position_noise_m: float = 0.0,
         params: AutopilotParams | None = None,
+        payloads: bool = True,
     ) -> None:
         self.mission = mission
+        # False: the autopilot alone, like a real PX4/ArduPilot SITL (payloads then come from --payloads-only).
+        self.with_payloads = payloads
         self.flavour: Flavour = flavour_for(autopilot)
         sim = mission.sim
         seed = (sim.seed if sim is not None else 0) if seed is None else seed
@@ -247,6 +250,8 @@ class SimCore:
             if s.hz > 0 and t + 1e-9 >= s.next_t:
                 out.extend(Outgoing(s.component, m) for m in s.build())
                 s.next_t = _next_due(s.next_t, 1.0 / s.hz, t)
+        if not self.with_payloads:
+            return out
         hb = self._payload_hb
         if t + 1e-9 >= hb.next_t:
             out.append(Outgoing(BEARING_COMPONENT, payload_heartbeat()))

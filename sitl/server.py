@@ -69,6 +69,7 @@ class Sitl:
         faults: Faults | None = None,
         position_noise_m: float = 0.0,
         peers: list[Address] | None = None,
+        payloads: bool = True,
     ) -> None:
         self.mission = mission
         self.listen = listen
@@ -82,6 +83,7 @@ class Sitl:
             seed=seed,
             heartbeat_period_s=min(1.0, speedup),
             position_noise_m=position_noise_m,
+            payloads=payloads,
         )
         fault_cfg = faults if faults is not None else (mission.sim.faults if mission.sim is not None else Faults())
         self.faults = FaultInjector(fault_cfg, np.random.default_rng(self.core.fault_seed), lambda: self.core.t_s)

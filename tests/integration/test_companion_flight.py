@@ -109,9 +109,10 @@ async def _fly(mission: Mission, tmp_path: Path, inject: Any = None, *, autopilo
 
 
 async def _wait_phase(companion: Companion, phases: set[Phase], timeout_s: float = 120.0) -> None:
-    async with asyncio.timeout(timeout_s):
-        while companion.events.phase not in phases:
-            await asyncio.sleep(0.02)
+    reached = asyncio.Event()
+    companion.events.subscribe(lambda ev: reached.set() if companion.events.phase in phases else None)
+    if companion.events.phase not in phases:
+        await asyncio.wait_for(reached.wait(), timeout_s)
 
 
 def _kinds(companion: Companion) -> list[str]:
@@ -127,7 +128,7 @@ async def test_uplink_dropped_3s_vehicle_holds_companion_reengages_and_completes
         sitl.faults.drop_up_for(3.0)
         await sitl.wait_for(lambda t: t.mode != "OFFBOARD", 5.0)  # PX4 leaves OFFBOARD after COM_OF_LOSS_T
 
-    outcome, companion, sitl = await _fly(mission, tmp_path, inject)
+    outcome, companion, _ = await _fly(mission, tmp_path, inject)
     events = _kinds(companion)
     assert any("fell back" in e for e in events), events
     assert any("back in control" in e for e in events), events
@@ -185,9 +186,52 @@ async def test_jammer_parked_on_sensor_is_unservable_and_mission_goes_to_goal(tm
     raw["jammers"][0]["prior"] = sn[:2]
     raw["sim"]["jammer_motion"]["j1"] = {"type": "static", "position": sn[:2]}
     mission = parse_mission(raw)
-    outcome, companion, sitl = await _fly(mission, tmp_path)
+    outcome, _, sitl = await _fly(mission, tmp_path)
     assert outcome.completed, outcome.reason
     s = outcome.sensors[0]
     assert s["servable"] is False and s["reason"] and "jammer" in s["reason"]
     t = sitl.truth
     assert math.hypot(t.position_xyh[0] - mission.goal[0], t.position_xyh[1] - mission.goal[1]) < 3.0
+
+
+def test_run_with_two_links_autopilot_and_payloads_only(tmp_path: Path) -> None:
+    """`companion run` against an autopilot-only SITL plus a payloads-only SITL, as with PX4 SITL + our payloads."""
+    from companion.runtime.simulate import free_udp_port
+
+    path = MISSIONS / "paper-no-jamming.json"
+    ap_port, pl_port = free_udp_port(), free_udp_port()
+    py = sys.executable
+    ap = subprocess.Popen([py, "-m", "sitl", "--mission", str(path), "--listen", f"udp:127.0.0.1:{ap_port}",
+                           "--speedup", str(SPEEDUP), "--no-payloads"], stderr=subprocess.PIPE, text=True)
+    pl = subprocess.Popen([py, "-m", "sitl", "--mission", str(path), "--payloads-only",
+                           "--vehicle", f"udpout:127.0.0.1:{ap_port}", "--listen", f"udp:127.0.0.1:{pl_port}"],
+                          stderr=subprocess.PIPE, text=True)
+    try:
+        proc = subprocess.run(
+            [py, "-m", "companion", "run", "--connect", f"udpout:127.0.0.1:{ap_port}",
+             "--connect", f"udpout:127.0.0.1:{pl_port}", "--mission", str(path), "--out", str(tmp_path),
+             "--time-scale", str(SPEEDUP), "--quiet"],
+            capture_output=True, text=True, timeout=400,
+        )
+    finally:
+        for p in (ap, pl):
+            p.terminate()
+            p.wait(timeout=10)
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-2000:]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["completed"] is True
+    s = summary["sensors"][0]
+    assert s["bits_collected"] >= s["bits_required"]
+    # The data came over the second link: SENSOR_LINK in the tlog is from the payloads instance only.
+    from companion.review.tlog_reader import read_tlog
+
+    links = read_tlog(tmp_path / "flight.tlog", ["SENSOR_LINK"]).get("SENSOR_LINK")
+    assert links is not None and len(links) > 50
+
+
+def test_simulate_paper_mission_in_real_time(tmp_path: Path) -> None:
+    """One paper mission end to end at speedup 1: the timing the companion would see on a vehicle."""
+    path = MISSIONS / "paper-no-jamming.json"
+    summary = _simulate(path, tmp_path, speedup=1.0, timeout=900)
+    _assert_mission_done(summary, tmp_path, load_mission(path))
+    assert summary["setpoint_interval_ms"]["p50"] is not None
