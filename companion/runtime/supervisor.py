@@ -51,6 +51,7 @@ _log = logging.getLogger(__name__)
 STATUS_HZ_VEHICLE = 2.0
 # A companion reconnects quickly: the ground is blind while it is away (jittered, capped at this).
 RECONNECT_MAX_S = 2.0
+_NOT_SERVING = "this companion flies the mission it was started with; it takes no missions from the ground"
 _UNSAFE_NAME = re.compile(r"[^A-Za-z0-9_.\-]+")
 
 
@@ -109,6 +110,7 @@ class Supervisor:
         self._start = asyncio.Event()
         self._flights = 0
         self._last: FlightRecord | None = None
+        self._serving = False  # True while serve() runs: only then is a mission from the ground flown
 
     # -- public -------------------------------------------------------------------------------------------
 
@@ -150,6 +152,8 @@ class Supervisor:
         if self._state is SupervisorState.FLYING:
             return (f"vehicle is flying (phase {self._phase()}); a mission can only be replaced on the ground "
                     "or while idle")
+        if not self._serving:
+            return _NOT_SERVING
         replaced = self._mission
         self._mission = mission
         self._state = SupervisorState.READY
@@ -161,6 +165,8 @@ class Supervisor:
         if command is Command.START:
             if self._state is SupervisorState.FLYING:
                 return f"already flying (phase {self._phase()})"
+            if not self._serving:
+                return _NOT_SERVING
             if self._mission is None:
                 return "no mission loaded" + (" (the last one was flown; upload the next)" if self._flights else "")
             self._state = SupervisorState.FLYING
@@ -186,6 +192,15 @@ class Supervisor:
     async def serve(self, *, flights: int | None = None) -> list[FlightRecord]:
         """Wait for missions and ``start`` from the ground and fly them; return after ``flights`` flights
         (``None``: until cancelled)."""
+        if self._serving:
+            raise UavdcError("serve() is already running")
+        self._serving = True
+        try:
+            return await self._serve(flights)
+        finally:
+            self._serving = False
+
+    async def _serve(self, flights: int | None) -> list[FlightRecord]:
         records: list[FlightRecord] = []
         while flights is None or len(records) < flights:
             await self._start.wait()
@@ -286,7 +301,8 @@ class Supervisor:
         return self._companion.events.phase if self._companion is not None else Phase.IDLE
 
     def _extra(self) -> dict[str, Any]:
-        extra: dict[str, Any] = {"state": str(self._state), "flights": self._flights}
+        extra: dict[str, Any] = {"state": str(self._state), "accepts_missions": self._serving,
+                                 "flights": self._flights}
         last = self._last
         if last is not None:
             extra["last_flight"] = {"number": last.number, "mission": last.mission,

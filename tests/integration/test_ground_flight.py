@@ -144,15 +144,17 @@ async def test_upload_start_fly_then_idle_again(broker: Broker, tmp_path: Path) 
     async with observing(broker, "ground-1") as obs, vehicle(broker, tmp_path, mission) as (sup, _link):
         await obs.until(lambda: bool(obs.of("status")), timeout_s=10)
         assert obs.of("status")[-1]["phase"] == "IDLE" and obs.of("status")[-1]["state"] == "idle"
+        serving = asyncio.create_task(sup.serve())
+        await obs.until(lambda: obs.of("status")[-1]["accepts_missions"] is True, timeout_s=10)
         assert sup.command(Command.START) == "no mission loaded"
-        assert sup.command(Command.RTL) is not None and sup.state is SupervisorState.IDLE
-
-        serving = asyncio.create_task(sup.serve(flights=1))
+        assert sup.command(Command.RTL) == "not flying (idle)" and sup.state is SupervisorState.IDLE
         code, ack = await upload(_settings(broker), MISSION, timeout_s=10)
         assert (code, ack) == (0, {"accepted": True, "name": mission.name, "errors": []})
         assert sup.state is SupervisorState.READY and sup.mission is not None
         await publish(broker, TOPICS.command, [command("start")])
-        (record,) = await asyncio.wait_for(serving, 90)
+        await obs.until(lambda: sup.last_flight is not None, timeout_s=90)
+        record = sup.last_flight
+        assert record is not None
         await obs.until(lambda: any("idle, ready for the next mission" in e["text"] for e in obs.of("events")))
         await obs.until(lambda: obs.of("status")[-1]["phase"] == "IDLE")
 
@@ -161,6 +163,8 @@ async def test_upload_start_fly_then_idle_again(broker: Broker, tmp_path: Path) 
         assert "last one was flown" in (sup.command(Command.START) or "")
         code, ack = await upload(_settings(broker), MISSION, timeout_s=10)
         assert code == 0 and ack["accepted"] is True and sup.state is SupervisorState.READY
+        assert not serving.done()
+        serving.cancel()
 
     assert_completed(record, mission)
     assert record.out_dir is not None and (record.out_dir / "summary.json").is_file()
@@ -208,6 +212,9 @@ async def test_fifty_bad_payloads_during_a_real_flight(broker: Broker, tmp_path:
                         and len(replies()) >= len(command_bad))
         assert not flight.done() and sup.state is SupervisorState.FLYING  # all 50 answered in the air
         record = await asyncio.wait_for(flight, 90)
+        # Started with its mission, the companion takes none from the ground, even after landing.
+        assert "takes no missions" in (sup.offer_mission(mission) or "")
+        assert "takes no missions" in (sup.command(Command.START) or "")
 
     assert link.stats.received - received0 == 50
     acks = obs.of("mission/ack")
