@@ -1,7 +1,9 @@
 """Jammer motions of the mission format (spec §2): where a jammer truly is at time t.
 
-Used by the SITL (ground truth), by ``companion plan`` (jammers at t = 0) and by
-the review (true tracks). t is seconds since the SITL started.
+The one evaluation of the ground truth: the SITL (``sitl.jammers.JammerTruth``), ``companion
+plan`` (jammers at t = 0) and the review (true tracks) all use it. t is seconds since the SITL
+started. ``circle``: x = cx + r·cos θ, y = cy + r·sin θ, θ = phase + 2π t / period (increasing θ
+turns from north towards east, clockwise seen from above).
 """
 
 from __future__ import annotations
@@ -17,31 +19,25 @@ __all__ = ["jammer_xy", "jammers_xy", "mission_jammers_at"]
 
 
 def _waypoint_xy(m: WaypointMotion, t_s: float) -> tuple[float, float]:
+    """Linear between points; before the first time at the first point; ``none`` holds the last point,
+    ``loop`` restarts the timeline (a jump back to the first point unless the file repeats it at the end),
+    ``pingpong`` runs the timeline forwards then backwards."""
     pts = m.points
-    t0, t_end = pts[0][0], pts[-1][0]
+    ts = [p[0] for p in pts]
+    t0, span = ts[0], ts[-1] - ts[0]
     if len(pts) == 1 or t_s <= t0:
         return pts[0][1], pts[0][2]
-    span = t_end - t0
+    u = t_s - t0
     if m.repeat == "loop":
-        # The loop closes from the last point back to the first over one average leg.
-        leg = span / (len(pts) - 1)
-        period = span + leg
-        u = (t_s - t0) % period
-        if u > span:
-            f = (u - span) / leg
-            return (pts[-1][1] + f * (pts[0][1] - pts[-1][1]), pts[-1][2] + f * (pts[0][2] - pts[-1][2]))
-        t_s = t0 + u
+        u = math.fmod(u, span)
     elif m.repeat == "pingpong":
-        u = (t_s - t0) % (2.0 * span)
-        t_s = t0 + (u if u <= span else 2.0 * span - u)
-    elif t_s >= t_end:
-        return pts[-1][1], pts[-1][2]
-    times = [p[0] for p in pts]
-    i = int(np.searchsorted(times, t_s, side="right")) - 1
-    i = min(max(i, 0), len(pts) - 2)
-    (ta, xa, ya), (tb, xb, yb) = pts[i], pts[i + 1]
-    f = (t_s - ta) / (tb - ta)
-    return xa + f * (xb - xa), ya + f * (yb - ya)
+        u = math.fmod(u, 2.0 * span)
+        if u > span:
+            u = 2.0 * span - u
+    else:
+        u = min(u, span)
+    t = t0 + u
+    return float(np.interp(t, ts, [p[1] for p in pts])), float(np.interp(t, ts, [p[2] for p in pts]))
 
 
 def jammer_xy(motion: JammerMotion, t_s: float) -> tuple[float, float]:

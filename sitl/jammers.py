@@ -16,50 +16,22 @@ Conventions (documented choices):
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.mission import CircleMotion, JammerMotion, Mission, StaticMotion, WaypointMotion
+from companion.mission import JammerMotion, Mission
+from companion.motion import jammer_xy
 
 __all__ = ["JammerTruth", "motion_xy"]
 
 FloatArray = NDArray[np.float64]
 
 
-def _waypoints_xy(m: WaypointMotion, t_s: float) -> tuple[float, float]:
-    ts = [p[0] for p in m.points]
-    t0, t1 = ts[0], ts[-1]
-    if len(ts) == 1 or t_s <= t0:
-        return (m.points[0][1], m.points[0][2])
-    span = t1 - t0
-    u = t_s - t0
-    if m.repeat == "loop":
-        u = math.fmod(u, span)
-    elif m.repeat == "pingpong":
-        u = math.fmod(u, 2.0 * span)
-        if u > span:
-            u = 2.0 * span - u
-    else:
-        u = min(u, span)
-    t = t0 + u
-    xs = np.interp(t, ts, [p[1] for p in m.points])
-    ys = np.interp(t, ts, [p[2] for p in m.points])
-    return (float(xs), float(ys))
-
-
 def motion_xy(m: JammerMotion, t_s: float) -> tuple[float, float]:
-    """Horizontal position (x north, y east) of one motion at time ``t_s``."""
-    if isinstance(m, StaticMotion):
-        return (m.position[0], m.position[1])
-    if isinstance(m, WaypointMotion):
-        return _waypoints_xy(m, t_s)
-    if isinstance(m, CircleMotion):
-        th = math.radians(m.phase_deg) + 2.0 * math.pi * t_s / m.period_s
-        return (m.center[0] + m.radius_m * math.cos(th), m.center[1] + m.radius_m * math.sin(th))
-    raise TypeError(f"unknown jammer motion {type(m).__name__}")
+    """Horizontal position (x north, y east) of one motion at time ``t_s`` (companion.motion's semantics)."""
+    return jammer_xy(m, t_s)
 
 
 @dataclass(frozen=True)

@@ -28,13 +28,12 @@ def test_waypoints_pingpong_returns() -> None:
     assert jammer_xy(m, 25.0) == pytest.approx((50.0, 0.0))
 
 
-def test_waypoints_loop_closes() -> None:
+def test_waypoints_loop_restarts_the_timeline() -> None:
     m = WaypointMotion(type="waypoints", points=[(0.0, 0.0, 0.0), (10.0, 100.0, 0.0), (20.0, 100.0, 100.0)],
                        repeat="loop")
-    # period = 20 s of legs + 10 s closing leg back to the first point
-    assert jammer_xy(m, 25.0) == pytest.approx((50.0, 50.0))
-    assert jammer_xy(m, 30.0) == pytest.approx((0.0, 0.0))
-    assert jammer_xy(m, 35.0) == pytest.approx((50.0, 0.0))
+    assert jammer_xy(m, 15.0) == pytest.approx((100.0, 50.0))
+    assert jammer_xy(m, 25.0) == pytest.approx((50.0, 0.0))  # period 20 s: back on the first leg
+    assert jammer_xy(m, 35.0) == pytest.approx((100.0, 50.0))
 
 
 def test_circle_speed_and_phase() -> None:
