@@ -27,7 +27,15 @@ from companion.errors import PlanningError, SolverFailed
 from companion.mission import Mission
 from companion.planning.channel import Channel
 from companion.planning.check import check_trajectory
-from companion.planning.sca import ScaConfig, ScaOutcome, ScaProblem, SubproblemSolver, run_sca, update_masks
+from companion.planning.sca import (
+    ScaConfig,
+    ScaOutcome,
+    ScaProblem,
+    SubproblemSolver,
+    effort,
+    run_sca,
+    update_masks,
+)
 from companion.planning.sca_fast import Backend, FastSubproblemSolver
 from companion.planning.sca_reference import ReferenceSolver
 from companion.planning.types import (
@@ -35,6 +43,7 @@ from companion.planning.types import (
     InitialPath,
     JammerEstimate,
     PlanResult,
+    SensorOutcome,
     SolveStats,
     Trajectory,
     Unservable,
@@ -77,23 +86,40 @@ def _default_builder() -> InitialPathBuilder:
 class SolverCache:
     """Fast-path solver structures kept across plans, keyed by the problem's structure.
 
-    A structure built for horizon N also serves shorter horizons (the extra slots
-    are pinned at the goal), so a receding horizon reuses it as N shrinks.
+    A structure built for horizon N also serves somewhat shorter horizons (the
+    extra slots are pinned at the goal), so a receding horizon reuses it as N
+    shrinks — but only down to N / REUSE_SPAN: every padded slot still costs
+    the interior-point solver as much as a real one (a 350-slot structure kept
+    for an 8-slot plan made that plan ~40x slower), so a much shorter horizon
+    gets a structure of its own. At most MAX_STRUCTURES are kept (least
+    recently used dropped).
     """
+
+    REUSE_SPAN = 1.5
+    MAX_STRUCTURES = 6
 
     def __init__(self, backend: Backend = "piqp") -> None:
         self.backend: Backend = backend
-        self._solvers: dict[tuple[int, int, int, float], FastSubproblemSolver] = {}
+        self._solvers: dict[tuple[int, int, int, float, int], FastSubproblemSolver] = {}
         self.builds = 0
 
     def get(self, problem: ScaProblem) -> FastSubproblemSolver:
         key = (problem.n_sensors, problem.n_obstacles, problem.facet_normals.shape[0], problem.slot_s)
-        solver = self._solvers.get(key)
-        if solver is None or solver.layout.n_slots < problem.n_slots:
-            # Round the horizon up so that a few more slots later do not force a rebuild.
-            solver = FastSubproblemSolver(problem, backend=self.backend, n_struct=_bucket(problem.n_slots))
-            self._solvers[key] = solver
-            self.builds += 1
+        n = problem.n_slots
+        span = n if problem.moving_end else max(n * self.REUSE_SPAN, n + 10)
+        fits = [k for k in self._solvers if k[:4] == key and n <= k[4] <= span]
+        if fits:
+            best = min(fits, key=lambda k: k[4])
+            solver = self._solvers.pop(best)
+            self._solvers[best] = solver  # most recently used last
+            return solver
+        # Round the horizon up so that a few more slots later do not force a rebuild.
+        n_struct = n if problem.moving_end else _bucket(n)
+        solver = FastSubproblemSolver(problem, backend=self.backend, n_struct=n_struct)
+        self._solvers[(*key, solver.layout.n_slots)] = solver
+        self.builds += 1
+        while len(self._solvers) > self.MAX_STRUCTURES:
+            del self._solvers[next(iter(self._solvers))]
         return solver
 
 
@@ -209,13 +235,27 @@ def plan_from_state(
     compress: bool = True,
     config: ScaConfig | None = None,
     clock: Callable[[], float] = time.perf_counter,
+    trace: list[str] | None = None,
+    warm_retry_iters: int = 0,
+    horizon_cap: int | None = None,
 ) -> PlanResult:
     """Plan from ``state``: initial path, Algorithm 4, exact check. Never raises on infeasibility.
 
     ``warm`` is a previous trajectory already shifted to start at ``state``
     (same slot grid); when given and long enough it is the SCA's first reference
     instead of the initial path (whose horizon and dwell slots are still used).
+    With ``horizon_cap`` a warm start longer than that optimises only its
+    first ``horizon_cap`` slots (ending in the shifted plan's state there) and
+    keeps the rest of the shifted plan as a fixed tail; the data rows ask for
+    what the tail does not collect (exact rate (11)), and the whole plan is
+    exact-checked as always.
+    When the warm start fails the exact check and ``warm_retry_iters`` > 0,
+    the second attempt runs that many more iterations from its solution
+    (counted in ``retries``) before falling back to the initial path.
+    ``trace``, when given, receives one word per attempt ("warm", "cold",
+    "fallback", "compress") and the outcome ("ok" or "infeasible") — for benchmarks.
     """
+    log = trace if trace is not None else []
     t_start = clock()
     mission = ctx.mission
     bits = np.asarray(bits_remaining, dtype=float).reshape(-1)
@@ -233,6 +273,14 @@ def plan_from_state(
     )
     corridors = init.corridors
     unserv = _unservable(corridors)
+    # An SN that still needs data but has no corridor makes every plan infeasible, and no
+    # retry changes that: plan for the others once, then report the shortfall (below).
+    hopeless = [k for k in unserv if k < bits.size and bits[k] > 0.0]
+    required = bits
+    if hopeless:
+        bits = bits.copy()
+        bits[hopeless] = 0.0
+        compress = False
     n_init = _initial_horizon(init, state, mission)
     use_warm = warm is not None and warm.n_slots >= MIN_SLOTS
     n_slots = warm.n_slots if warm is not None and use_warm else n_init
@@ -241,36 +289,69 @@ def plan_from_state(
     total_iters = 0
     outcome: ScaOutcome | None = None
     feasible_result: PlanResult | None = None
+    last_sensors: tuple[SensorOutcome, ...] = ()
+    prev_p: FloatArray | None = None  # whole trajectory of the last solved attempt
     for attempt in range(retries + 1):
         warm_now = warm is not None and use_warm and attempt == 0
+        # A warm start that fell a little short continues from its own solution before a cold plan.
+        rewarm = use_warm and attempt == 1 and warm_retry_iters > 0 and prev_p is not None
         kappa: NDArray[np.bool_] | None
+        log.append("warm" if warm_now else "rewarm" if rewarm else "cold")
+        iters_now = iters_cap
         if warm is not None and warm_now:
             p_init, kappa = warm.p.copy(), None
             if not np.any(bits > 0) and n_init < n_slots:
                 # All data collected: no reason to keep a dwell's horizon; fly to the goal.
                 n_slots = n_init
                 p_init = _resample(warm.p, n_slots)
+        elif rewarm and prev_p is not None:
+            p_init, kappa = _resample(prev_p, n_slots), None
+            p_init = _hover_for_shortfall(ctx, p_init, bits, last_sensors)
+            n_slots = p_init.shape[0] - 1
+            iters_now = warm_retry_iters
         else:
             n_slots = max(n_slots, n_init)
             p_init, kappa = _stretch(init, n_slots)
         jam_slots = _per_slot_jammers(ctx, p_init)
-        problem = ScaProblem.build(
-            mission, ctx.channel, state, n_slots, jam_slots, bits, config=config, clearance_scale=clearance_scale
-        )
+        head = None
+        if warm is not None and warm_now and n_slots == warm.n_slots:
+            head = _receding_head(ctx, warm, jam_slots, bits, horizon_cap)
+        if head is not None:
+            # Receding horizon: optimise the next slots only, the shifted plan beyond stays fixed.
+            n_head, head_bits = head
+            assert warm is not None
+            log.append(f"head{n_head}")
+            problem = ScaProblem.build(
+                mission,
+                ctx.channel,
+                state,
+                n_head,
+                jam_slots[: n_head + 1],
+                head_bits,
+                config=config,
+                clearance_scale=clearance_scale,
+                end=(warm.p[n_head], warm.v[n_head], warm.a[n_head]),
+            )
+            p_init = p_init[: n_head + 1]
+        else:
+            problem = ScaProblem.build(
+                mission, ctx.channel, state, n_slots, jam_slots, bits, config=config, clearance_scale=clearance_scale
+            )
         if kappa is None:
             # Warm start: the data slots are where the shifted plan already collects.
             kappa, _, _ = update_masks(problem, p_init, None, None)
         sub = _sub(problem, solver, cache)
         fallback_note: tuple[str, ...] = ()
         try:
-            outcome = run_sca(problem, p_init, kappa, sub, max_iters=iters_cap, tol=mission.planner.sca_tol)
+            outcome = run_sca(problem, p_init, kappa, sub, max_iters=iters_now, tol=mission.planner.sca_tol)
         except SolverFailed as exc:
             try:
-                if solver != "fast":
-                    raise
+                if solver != "fast" or problem.moving_end:
+                    raise  # the reference model ends at rest: no fallback for a receding head
                 # The embedded solver can fail numerically where the conic reference does not.
+                log.append("fallback")
                 outcome = run_sca(
-                    problem, p_init, kappa, ReferenceSolver(), max_iters=iters_cap, tol=mission.planner.sca_tol
+                    problem, p_init, kappa, ReferenceSolver(), max_iters=iters_now, tol=mission.planner.sca_tol
                 )
                 fallback_note = (f"fast path failed ({exc}); solved with the reference model",)
             except SolverFailed as exc2:
@@ -279,7 +360,19 @@ def plan_from_state(
                 continue
         total_iters += outcome.iterations
         sol = outcome.solution
-        traj = _trajectory(state.t_s, problem.slot_s, sol.p, sol.v, sol.a, sol.j)
+        if head is not None and warm is not None:
+            h = head[0]
+            traj = _trajectory(
+                state.t_s,
+                problem.slot_s,
+                np.vstack([sol.p, warm.p[h + 1 :]]),
+                np.vstack([sol.v, warm.v[h + 1 :]]),
+                np.vstack([sol.a, warm.a[h + 1 :]]),
+                np.vstack([sol.j, warm.j[h:]]),
+            )
+        else:
+            traj = _trajectory(state.t_s, problem.slot_s, sol.p, sol.v, sol.a, sol.j)
+        prev_p = traj.p
         ok, reasons, sensors, clear = check_trajectory(
             mission, ctx.channel, traj, jam_slots, bits, start=state, unservable=unserv
         )
@@ -288,7 +381,7 @@ def plan_from_state(
             ms=(clock() - t_start) * 1e3,
             iterations=total_iters,
             status=status,
-            objective=sol.effort,
+            objective=effort(problem.weights, traj.v, traj.a, traj.j),
             initializer=ctx.initializer,
         )
         result = PlanResult(
@@ -301,18 +394,24 @@ def plan_from_state(
             stats=stats,
             notes=ctx.notes + fallback_note + outcome.slacks_active,
         )
+        last_sensors = sensors
         if ok:
             feasible_result = result
             break
         last_reasons = reasons + outcome.slacks_active
+        log.append("!" + "; ".join(r.split(":")[0][:30] for r in reasons[:2]))
         if any("obstacle" in r for r in reasons):
             clearance_scale *= 2.0
         if any("goal" in r or "rest" in r for r in reasons) or any("slack" in s for s in outcome.slacks_active):
             n_slots = math.ceil(n_slots * RETRY_GROWTH)
         if not any(x in " ".join(reasons) for x in ("obstacle", "goal", "rest", "bits")):
             break  # nothing a retry would change
+    log.append("ok" if feasible_result is not None else "infeasible")
+    if hopeless and feasible_result is not None:
+        return _short_of(ctx, state, feasible_result, required, unserv)
     if feasible_result is not None:
         if compress:
+            log.append("compress")
             return _compress(
                 ctx,
                 state,
@@ -327,8 +426,67 @@ def plan_from_state(
             )
         return feasible_result
     return _infeasible(
-        ctx, state, corridors, bits, last_reasons, outcome, total_iters, (clock() - t_start) * 1e3, unserv
+        ctx, state, corridors, required, last_reasons, outcome, total_iters, (clock() - t_start) * 1e3, unserv
     )
+
+
+def _short_of(
+    ctx: PlanContext, state: VehicleState, result: PlanResult, required: FloatArray, unserv: dict[int, str]
+) -> PlanResult:
+    """``result`` (feasible for the servable SNs) re-checked against all the data still required."""
+    tr = result.trajectory
+    ok, reasons, sensors, clear = check_trajectory(
+        ctx.mission, ctx.channel, tr, _per_slot_jammers(ctx, tr.p), required, start=state, unservable=unserv
+    )
+    return replace(
+        result,
+        feasible=ok,
+        reasons=reasons,
+        sensors=sensors,
+        min_clearance_m=clear,
+        stats=replace(result.stats, status="converged" if ok else "infeasible"),
+    )
+
+
+def _receding_head(
+    ctx: PlanContext, warm: Trajectory, jam_slots: FloatArray, bits: FloatArray, cap: int | None
+) -> tuple[int, FloatArray] | None:
+    """(head slots, data the head must collect) of a receding-horizon warm start, or None (whole horizon)."""
+    if cap is None or warm.n_slots <= cap + MIN_SLOTS:
+        return None
+    slot = ctx.mission.planner.slot_s
+    need = bits.copy()
+    tail_p, tail_jam = warm.p[cap + 1 :], jam_slots[cap + 1 :]
+    for k in range(bits.size):
+        if need[k] > 0.0:
+            need[k] = max(need[k] - float(np.sum(ctx.channel.effective_rate_bps(tail_p, k, tail_jam))) * slot, 0.0)
+    return cap, need
+
+
+def _hover_for_shortfall(
+    ctx: PlanContext, p: FloatArray, bits: FloatArray, sensors: Sequence[SensorOutcome]
+) -> FloatArray:
+    """Give every SN that fell short of its data extra slots: hover where its exact rate is best.
+
+    The shifted plan's horizon was sized for the jammers as they were; when they
+    moved, its dwell no longer delivers. Each missing r_th·δ of data gets one
+    more slot at the plan's best point for that SN (rate >= r_th there, so at
+    least as much as the initial path's dwell sizing assumes).
+    """
+    r_th = ctx.channel.min_rate_bps
+    slot = ctx.mission.planner.slot_s
+    out = p
+    for s in sensors:
+        k = s.sensor_index
+        if k >= bits.size or bits[k] <= 0.0 or s.bits_collected + 1e-6 >= bits[k]:
+            continue
+        rate = ctx.channel.rate_bps(out[1:], k, _per_slot_jammers(ctx, out)[1:])
+        best = int(np.argmax(rate)) + 1
+        if rate[best - 1] < r_th:
+            continue  # nowhere on this plan collects; the cold plan will route to the SN
+        deficit = math.ceil((bits[k] - s.bits_collected) / (r_th * slot))
+        out = np.insert(out, best, np.repeat(out[best : best + 1], deficit, axis=0), axis=0)
+    return out
 
 
 def _sub(problem: ScaProblem, solver: str, cache: SolverCache) -> SubproblemSolver:

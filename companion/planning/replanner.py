@@ -40,6 +40,9 @@ __all__ = ["DEFAULT_ZETA_M", "WARM_MAX_ITERS", "Replanner"]
 
 DEFAULT_ZETA_M = 1.0  # ζ of Algorithm 5: "arrived" radius around the goal
 WARM_MAX_ITERS = 1  # SCA iterations per warm replan (a cold plan uses planner.sca_max_iters)
+WARM_RETRY_ITERS = 4  # more iterations from the warm solution when it fails the exact check
+# Receding horizon of a warm replan: slots optimised; the shifted plan beyond is kept as it is.
+HORIZON_SLOTS = 40
 AT_REST_MPS = 0.2
 
 
@@ -55,6 +58,7 @@ class Replanner:
         backend: Backend = "piqp",
         zeta_m: float = DEFAULT_ZETA_M,
         warm_max_iters: int = WARM_MAX_ITERS,
+        horizon_slots: int | None = HORIZON_SLOTS,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.mission = mission
@@ -63,9 +67,11 @@ class Replanner:
         self.cache = SolverCache(backend)
         self.zeta_m = zeta_m
         self.warm_max_iters = warm_max_iters
+        self.horizon_slots = horizon_slots
         self.clock = clock
         self.last: PlanResult | None = None  # last *feasible* plan
         self.replans = 0
+        self.last_trace: tuple[str, ...] = ()  # attempts of the last replan (see plan_from_state)
 
     def arrived(self, state: VehicleState) -> bool:
         """The loop condition of Algorithm 5 (corrected): done once ‖p - goal‖ <= ζ."""
@@ -96,6 +102,7 @@ class Replanner:
         bits = np.maximum(np.asarray(bits_remaining, dtype=float).reshape(-1), 0.0)
         ctx = context_for(self.mission, jammers, channel=self.channel)
         warm = self._warm(state)
+        trace: list[str] = []
         try:
             result = plan_from_state(
                 ctx,
@@ -105,12 +112,17 @@ class Replanner:
                 builder=self.builder,
                 warm=warm,
                 max_iters=self.warm_max_iters if warm is not None else None,
-                retries=1 if warm is not None else 2,
+                retries=2,
+                warm_retry_iters=WARM_RETRY_ITERS,
+                horizon_cap=self.horizon_slots,
                 compress=warm is None,
                 clock=self.clock,
+                trace=trace,
             )
         except (PlanningError, ValueError, ArithmeticError) as exc:
+            trace.append("raised")
             result = self._failed(state, f"replan failed: {exc}", t0)
+        self.last_trace = tuple(trace)
         if result.feasible:
             self.last = result
         return result

@@ -120,6 +120,15 @@ class ScaProblem:
     bits_required: FloatArray  # (K,) still to collect
     obj_scale: float
     config: ScaConfig = field(default_factory=ScaConfig)
+    # End state at slot N: the mission goal at rest (26h), or — for a receding horizon whose
+    # fixed tail continues beyond N — the tail's first state (goal holds its position).
+    v_end: FloatArray = field(default_factory=lambda: np.zeros(3))
+    a_end: FloatArray = field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def moving_end(self) -> bool:
+        """True when slot N is not at rest (a receding-horizon head; only the fast path models it)."""
+        return bool(np.any(self.v_end != 0.0) or np.any(self.a_end != 0.0))
 
     @property
     def n_sensors(self) -> int:
@@ -145,10 +154,12 @@ class ScaProblem:
         *,
         config: ScaConfig | None = None,
         clearance_scale: float = 1.0,
+        end: tuple[FloatArray, FloatArray, FloatArray] | None = None,
     ) -> ScaProblem:
         """Problem data from the mission, the current state and the jammer positions.
 
-        ``jammers_xyh`` is (J, 3) fixed or (N+1, J, 3) per slot.
+        ``jammers_xyh`` is (J, 3) fixed or (N+1, J, 3) per slot. ``end`` = (p, v, a)
+        replaces the goal at rest as the state at slot N (receding-horizon head).
         """
         cfg = config or ScaConfig()
         veh = mission.vehicle
@@ -184,7 +195,7 @@ class ScaProblem:
             p0=np.asarray(state.p, dtype=float).copy(),
             v0=np.asarray(state.v, dtype=float).copy(),
             a0=np.asarray(state.a, dtype=float).copy(),
-            goal=np.asarray(mission.goal, dtype=float),
+            goal=np.asarray(mission.goal if end is None else end[0], dtype=float).copy(),
             weights=w,
             v_max=veh.v_max_mps,
             a_max=veh.a_max_mps2,
@@ -205,6 +216,8 @@ class ScaProblem:
             bits_required=np.asarray(bits_required, dtype=float).reshape(-1),
             obj_scale=obj_scale,
             config=cfg,
+            v_end=np.zeros(3) if end is None else np.asarray(end[1], dtype=float).copy(),
+            a_end=np.zeros(3) if end is None else np.asarray(end[2], dtype=float).copy(),
         )
 
 

@@ -127,8 +127,9 @@ class FastSubproblemSolver:
 
     def compatible(self, problem: ScaProblem) -> bool:
         lay = self.layout
+        # Padding slots hold at rest, so a moving end state needs the exact horizon.
         return (
-            lay.n_slots >= problem.n_slots
+            (lay.n_slots == problem.n_slots if problem.moving_end else lay.n_slots >= problem.n_slots)
             and lay.n_sensors == problem.n_sensors
             and lay.n_obstacles == problem.n_obstacles
             and lay.n_facet_pairs == problem.facet_normals.shape[0]
@@ -294,6 +295,9 @@ class FastSubproblemSolver:
             at = 12 * stage
             xl[at : at + 3] = xu[at : at + 3] = problem.goal
             xl[at + 3 : at + 9] = xu[at + 3 : at + 9] = 0.0
+            if stage == n_act:
+                xl[at + 3 : at + 6] = xu[at + 3 : at + 6] = problem.v_end
+                xl[at + 6 : at + 9] = xu[at + 6 : at + 9] = problem.a_end
             if stage < n:
                 xl[at + 9 : at + 12] = xu[at + 9 : at + 12] = 0.0
         xl[lay.n_state : lay.data_acc(0, 0)] = 0.0
@@ -429,7 +433,7 @@ class FastSubproblemSolver:
         # Start and end states are fixed by equal bounds; an interior-point solution meets
         # them to ~1e-8 only, so write the exact values back.
         p[0], v[0], a[0] = problem.p0, problem.v0, problem.a0
-        p[n], v[n], a[n] = problem.goal, 0.0, 0.0
+        p[n], v[n], a[n] = problem.goal, problem.v_end, problem.a_end
         return QpSolution(
             p=p.copy(),
             v=v.copy(),

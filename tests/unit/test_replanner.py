@@ -29,6 +29,7 @@ def test_mid_flight_replans_continue_without_a_jump() -> None:
     first = rp.replan(state, _estimates(m, 0.0, 5.0), bits)
     assert first.feasible, first.reasons
     prev = first
+    builds: list[int] = []
     for _step in range(4):
         tr = prev.trajectory
         state = VehicleState(t_s=float(tr.t_s[3]), p=tr.p[3], v=tr.v[3], a=tr.a[3])  # 3 slots later
@@ -40,7 +41,9 @@ def test_mid_flight_replans_continue_without_a_jump() -> None:
         # The next slot continues the previous plan closely (no jump in the commanded path).
         assert np.linalg.norm(new.p[1] - tr.p[4]) < 5.0
         prev = res
-    assert rp.cache.builds == 1  # the sparse structure was built once and reused
+        builds.append(rp.cache.builds)
+    # The warm replans' (receding-horizon) structure was built once and then reused.
+    assert builds[1:] == builds[:1] * 3
 
 
 def test_near_the_goal_returns_a_short_plan_to_rest() -> None:
