@@ -117,7 +117,8 @@ def state_on(plan: PlanResult, start: VehicleState, t_s: float) -> VehicleState 
 @dataclass(frozen=True, slots=True)
 class ReplayRow:
     t_s: float
-    ms: float
+    ms: float  # wall clock
+    cpu_ms: float  # process CPU time (less sensitive to other load on the machine)
     logged_ms: float
     warm_offered: bool
     path_kind: str  # the replanner's attempts, e.g. "warm+ok", "warm+cold+ok", "cold+ok+compress"
@@ -150,9 +151,10 @@ def replay(
             if sid in unservable:
                 bits[k] = 0.0
         warm_offered = rp._warm(state) is not None
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = rp.replan(state, rec.jammers, bits)
         ms = (time.perf_counter() - t0) * 1e3
+        cpu_ms = (time.process_time() - c0) * 1e3
         if res.feasible:
             last = (res, state)
         # The runtime's unservable bookkeeping (skip at once, take back after a streak).
@@ -167,6 +169,7 @@ def replay(
         yield ReplayRow(
             t_s=rec.t_s,
             ms=ms,
+            cpu_ms=cpu_ms,
             logged_ms=rec.logged_ms,
             warm_offered=warm_offered,
             path_kind="+".join(getattr(rp, "last_trace", ())) or "?",
@@ -203,6 +206,7 @@ def classify(trace: str) -> str:
 
 def summary(rows: list[ReplayRow]) -> dict[str, Any]:
     ms = np.array([r.ms for r in rows])
+    cpu = np.array([r.cpu_ms for r in rows])
     logged = np.array([r.logged_ms for r in rows])
     kinds: dict[str, int] = {}
     for r in rows:
@@ -213,6 +217,9 @@ def summary(rows: list[ReplayRow]) -> dict[str, Any]:
         "p50_ms": float(np.percentile(ms, 50)),
         "p95_ms": float(np.percentile(ms, 95)),
         "max_ms": float(np.max(ms)),
+        "cpu_p50_ms": float(np.percentile(cpu, 50)),
+        "cpu_p95_ms": float(np.percentile(cpu, 95)),
+        "cpu_max_ms": float(np.max(cpu)),
         "logged_p50_ms": float(np.nanpercentile(logged, 50)),
         "logged_p95_ms": float(np.nanpercentile(logged, 95)),
         "warm_offered": sum(r.warm_offered for r in rows),
@@ -251,10 +258,12 @@ def main(argv: list[str] | None = None) -> int:
     rows = list(replay(mission, records, reanchor_m=args.reanchor_m, limit=args.limit))
     prof.disable()
     if args.rows:
-        print(f"{'t_s':>8}{'ms':>9}{'logged':>9}  {'warm?':<6}{'kind':<22}{'feas':<6}{'it':>3}{'N':>5}  reason")
+        print(
+            f"{'t_s':>8}{'ms':>9}{'cpu':>9}{'logged':>9}  {'warm?':<6}{'kind':<22}{'feas':<6}{'it':>3}{'N':>5}  reason"
+        )
         for r in rows:
             print(
-                f"{r.t_s:>8.1f}{r.ms:>9.1f}{r.logged_ms:>9.1f}  {r.warm_offered!s:<6}{r.path_kind:<22}"
+                f"{r.t_s:>8.1f}{r.ms:>9.1f}{r.cpu_ms:>9.1f}{r.logged_ms:>9.1f}  {r.warm_offered!s:<6}{r.path_kind:<22}"
                 f"{r.feasible!s:<6}{r.iterations:>3}{r.n_slots:>5}  {r.reason[:70]}"
             )
     doc = summary(rows)
@@ -263,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{mission.name}: {doc['replans']} replans; solve ms p50 {doc['p50_ms']:.1f}, p95 {doc['p95_ms']:.1f}, "
         f"max {doc['max_ms']:.1f} (logged in flight: p50 {doc['logged_p50_ms']:.1f}, p95 {doc['logged_p95_ms']:.1f})"
     )
+    print(f"CPU ms: p50 {doc['cpu_p50_ms']:.1f}, p95 {doc['cpu_p95_ms']:.1f}, max {doc['cpu_max_ms']:.1f}")
     print(
         f"warm start offered {doc['warm_offered']}/{doc['replans']}; plans by kind {doc['kinds']}; "
         f"feasible {doc['feasible']}/{doc['replans']}"

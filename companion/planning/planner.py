@@ -171,6 +171,8 @@ def _stretch(init: InitialPath, n_slots: int) -> tuple[FloatArray, NDArray[np.bo
     """Resample the initial path to n_slots, stretching the transit (non-dwell) slots only."""
     n0 = init.n_slots
     pos = init.positions
+    if n0 == 0:  # already at the goal: hold there
+        return np.repeat(pos[:1], n_slots + 1, axis=0), np.zeros((init.dwell.shape[0], n_slots + 1), dtype=bool)
     dwell_any = np.any(init.dwell, axis=0) if init.dwell.size else np.zeros(n0 + 1, dtype=bool)
     # Time of each original slot boundary: dwell slots keep 1, transit slots get the stretch.
     n_transit = max(int(np.sum(~dwell_any[1:])), 1)
@@ -262,16 +264,23 @@ def plan_from_state(
     build = builder or _default_builder()
     cache = cache or SolverCache()
     iters_cap = max_iters or mission.planner.sca_max_iters
-    init = build(
-        mission,
-        ctx.channel,
-        state,
-        ctx.jammers_xyh,
-        bits,
-        jammer_radius_m=ctx.jammer_radius_m if ctx.jammer_radius_m.size else None,
-        jammer_ids=list(ctx.jammer_ids),
-    )
-    corridors = init.corridors
+    radius = ctx.jammer_radius_m if ctx.jammer_radius_m.size else None
+    ids = list(ctx.jammer_ids)
+    built: list[InitialPath] = []
+
+    def initial() -> InitialPath:
+        # Built on first use: a warm replan that succeeds needs the corridors only.
+        if not built:
+            built.append(
+                build(mission, ctx.channel, state, ctx.jammers_xyh, bits, jammer_radius_m=radius, jammer_ids=ids)
+            )
+        return built[0]
+
+    use_warm = warm is not None and warm.n_slots >= MIN_SLOTS
+    if use_warm and builder is None:
+        corridors = _corridors(ctx, radius)
+    else:
+        corridors = initial().corridors
     unserv = _unservable(corridors)
     # An SN that still needs data but has no corridor makes every plan infeasible, and no
     # retry changes that: plan for the others once, then report the shortfall (below).
@@ -281,9 +290,7 @@ def plan_from_state(
         bits = bits.copy()
         bits[hopeless] = 0.0
         compress = False
-    n_init = _initial_horizon(init, state, mission)
-    use_warm = warm is not None and warm.n_slots >= MIN_SLOTS
-    n_slots = warm.n_slots if warm is not None and use_warm else n_init
+    n_slots = warm.n_slots if warm is not None and use_warm else _initial_horizon(initial(), state, mission)
     clearance_scale = 1.0
     last_reasons: tuple[str, ...] = ()
     total_iters = 0
@@ -300,7 +307,8 @@ def plan_from_state(
         iters_now = iters_cap
         if warm is not None and warm_now:
             p_init, kappa = warm.p.copy(), None
-            if not np.any(bits > 0) and n_init < n_slots:
+            n_init = _initial_horizon(initial(), state, mission) if not np.any(bits > 0) else n_slots
+            if n_init < n_slots:
                 # All data collected: no reason to keep a dwell's horizon; fly to the goal.
                 n_slots = n_init
                 p_init = _resample(warm.p, n_slots)
@@ -310,8 +318,8 @@ def plan_from_state(
             n_slots = p_init.shape[0] - 1
             iters_now = warm_retry_iters
         else:
-            n_slots = max(n_slots, n_init)
-            p_init, kappa = _stretch(init, n_slots)
+            n_slots = max(n_slots, _initial_horizon(initial(), state, mission))
+            p_init, kappa = _stretch(initial(), n_slots)
         jam_slots = _per_slot_jammers(ctx, p_init)
         head = None
         if warm is not None and warm_now and n_slots == warm.n_slots:
@@ -445,6 +453,23 @@ def _short_of(
         sensors=sensors,
         min_clearance_m=clear,
         stats=replace(result.stats, status="converged" if ok else "infeasible"),
+    )
+
+
+def _corridors(ctx: PlanContext, radius: FloatArray | None) -> tuple[Corridor | Unservable, ...]:
+    """Algorithm 1 for every SN, exactly as the initial path builds them."""
+    from companion.planning.corridor import find_corridors
+    from companion.planning.initial_path import flight_height_m
+
+    m = ctx.mission
+    return find_corridors(
+        ctx.channel,
+        ctx.jammers_xyh,
+        flight_height_m(m),
+        box=m.box(),
+        sensor_ids=[s.id for s in m.sensors],
+        jammer_radius_m=radius,
+        jammer_ids=list(ctx.jammer_ids),
     )
 
 
