@@ -12,6 +12,13 @@ the flight loop of ``companion run --mqtt`` / ``companion simulate --mqtt``:
   the flight, ``rtl``/``land`` are refused (nothing to return from);
 * after the flight the mission is spent and the supervisor is **idle** again.
 
+``companion run --mqtt URL`` without ``--mission`` serves missions this way until
+interrupted, recording each flight in ``<out>/flight-NNN-<mission>/``. With
+``--mission`` (and ``companion simulate --mqtt``) the companion flies that mission at
+once, takes no mission from the ground, accepts ``abort``/``rtl``/``land``, and exits
+after the flight as without ``--mqtt``. Status goes out at 2 Hz in vehicle time
+(``2·time_scale`` Hz on the link's wall clock, so ≥ 1 Hz in both).
+
 Every companion event is forwarded to the ``events`` topic, and the status is
 served from :meth:`Companion.status` while flying. The flight never waits on the
 broker: everything here is synchronous and non-blocking, and

@@ -252,6 +252,26 @@ async def test_broker_restart_mid_flight(broker: Broker, tmp_path: Path) -> None
     assert_events_forwarded(obs, record)  # including those sent while the broker was down
 
 
+async def test_operator_commands_reach_the_flight(broker: Broker, tmp_path: Path) -> None:  # noqa: F811
+    """abort (hold), then land, over MQTT during a real flight; rtl while landing is refused with the reason."""
+    mission = load_mission(MISSION)
+    async with observing(broker, "ground-7") as obs, vehicle(broker, tmp_path, mission) as (sup, _link):
+        flight = asyncio.create_task(sup.fly(mission))
+        await obs.until(lambda: any(s["phase"] in {"COLLECT", "TRANSIT"} for s in obs.of("status")))
+        await publish(broker, TOPICS.command, [command("abort")])
+        await obs.until(lambda: any(s["phase"] == "HOLD" for s in obs.of("status")))
+        await publish(broker, TOPICS.command, [command("land"), command("rtl")])
+        record = await asyncio.wait_for(flight, 60)
+        await obs.until(lambda: any("idle, ready" in e["text"] for e in obs.of("events")))
+
+    texts = [e["text"] for e in obs.of("events") if e["kind"] == "command"]
+    assert texts[:2] == ["command abort accepted", "command land accepted"], texts
+    assert texts[2].startswith("command rtl refused: already in LAND"), texts
+    phases = [e.text for e in record.outcome.events if e.kind == "phase"]
+    assert any("-> HOLD: operator abort" in t for t in phases) and any("-> LAND: operator land" in t for t in phases)
+    assert not record.outcome.completed and record.outcome.phase == "DONE"
+
+
 async def test_abort_before_takeoff_cancels_the_flight(broker: Broker, tmp_path: Path) -> None:  # noqa: F811
     """No autopilot answers: the flight waits in PREFLIGHT, where rtl is refused and abort cancels it."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a UDP port nobody listens on
