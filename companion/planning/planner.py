@@ -18,6 +18,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 from typing import Any, Literal
 
 import numpy as np
@@ -28,6 +29,7 @@ from companion.mission import Mission
 from companion.planning.channel import Channel
 from companion.planning.check import check_trajectory
 from companion.planning.sca import (
+    QpSolution,
     ScaConfig,
     ScaOutcome,
     ScaProblem,
@@ -240,6 +242,7 @@ def plan_from_state(
     trace: list[str] | None = None,
     warm_retry_iters: int = 0,
     horizon_cap: int | None = None,
+    early_accept: bool = False,
 ) -> PlanResult:
     """Plan from ``state``: initial path, Algorithm 4, exact check. Never raises on infeasibility.
 
@@ -251,6 +254,9 @@ def plan_from_state(
     keeps the rest of the shifted plan as a fixed tail; the data rows ask for
     what the tail does not collect (exact rate (11)), and the whole plan is
     exact-checked as always.
+    With ``early_accept`` every SCA run (and compression trial) stops at the
+    first iterate that passes the exact check instead of iterating to the
+    tolerance: for receding-horizon replans, which keep iterating from it.
     When the warm start fails the exact check and ``warm_retry_iters`` > 0,
     the second attempt runs that many more iterations from its solution
     (counted in ``retries``) before falling back to the initial path.
@@ -350,8 +356,17 @@ def plan_from_state(
             kappa, _, _ = update_masks(problem, p_init, None, None)
         sub = _sub(problem, solver, cache)
         fallback_note: tuple[str, ...] = ()
+        tail = warm if head is not None else None
+
+        def passes(sol: QpSolution, tail: Trajectory | None = tail, jam: FloatArray = jam_slots) -> bool:
+            tr = _assemble(state.t_s, mission.planner.slot_s, sol, tail)
+            return check_trajectory(mission, ctx.channel, tr, jam, bits, start=state, unservable=unserv)[0]
+
+        accept = passes if early_accept else None
         try:
-            outcome = run_sca(problem, p_init, kappa, sub, max_iters=iters_now, tol=mission.planner.sca_tol)
+            outcome = run_sca(
+                problem, p_init, kappa, sub, max_iters=iters_now, tol=mission.planner.sca_tol, accept=accept
+            )
         except SolverFailed as exc:
             try:
                 if solver != "fast" or problem.moving_end:
@@ -359,7 +374,13 @@ def plan_from_state(
                 # The embedded solver can fail numerically where the conic reference does not.
                 log.append("fallback")
                 outcome = run_sca(
-                    problem, p_init, kappa, ReferenceSolver(), max_iters=iters_now, tol=mission.planner.sca_tol
+                    problem,
+                    p_init,
+                    kappa,
+                    ReferenceSolver(),
+                    max_iters=iters_now,
+                    tol=mission.planner.sca_tol,
+                    accept=accept,
                 )
                 fallback_note = (f"fast path failed ({exc}); solved with the reference model",)
             except SolverFailed as exc2:
@@ -368,23 +389,12 @@ def plan_from_state(
                 continue
         total_iters += outcome.iterations
         sol = outcome.solution
-        if head is not None and warm is not None:
-            h = head[0]
-            traj = _trajectory(
-                state.t_s,
-                problem.slot_s,
-                np.vstack([sol.p, warm.p[h + 1 :]]),
-                np.vstack([sol.v, warm.v[h + 1 :]]),
-                np.vstack([sol.a, warm.a[h + 1 :]]),
-                np.vstack([sol.j, warm.j[h:]]),
-            )
-        else:
-            traj = _trajectory(state.t_s, problem.slot_s, sol.p, sol.v, sol.a, sol.j)
+        traj = _assemble(state.t_s, problem.slot_s, sol, tail)
         prev_p = traj.p
         ok, reasons, sensors, clear = check_trajectory(
             mission, ctx.channel, traj, jam_slots, bits, start=state, unservable=unserv
         )
-        status: StatusName = "converged" if outcome.converged else "max_iters"
+        status: StatusName = "converged" if outcome.converged or outcome.accepted else "max_iters"
         stats = SolveStats(
             ms=(clock() - t_start) * 1e3,
             iterations=total_iters,
@@ -431,6 +441,7 @@ def plan_from_state(
                 unserv=unserv,
                 t_start=t_start,
                 clock=clock,
+                early_accept=early_accept,
             )
         return feasible_result
     return _infeasible(
@@ -470,6 +481,28 @@ def _corridors(ctx: PlanContext, radius: FloatArray | None) -> tuple[Corridor | 
         sensor_ids=[s.id for s in m.sensors],
         jammer_radius_m=radius,
         jammer_ids=list(ctx.jammer_ids),
+    )
+
+
+def _passes(
+    ctx: PlanContext, state: VehicleState, sol: QpSolution, *, jam: FloatArray, bits: FloatArray, unserv: dict[int, str]
+) -> bool:
+    tr = _trajectory(state.t_s, ctx.mission.planner.slot_s, sol.p, sol.v, sol.a, sol.j)
+    return check_trajectory(ctx.mission, ctx.channel, tr, jam, bits, start=state, unservable=unserv)[0]
+
+
+def _assemble(t0_s: float, slot_s: float, sol: QpSolution, tail: Trajectory | None) -> Trajectory:
+    """The trajectory of a subproblem solution, followed by the fixed tail of a receding head."""
+    if tail is None:
+        return _trajectory(t0_s, slot_s, sol.p, sol.v, sol.a, sol.j)
+    h = sol.j.shape[0]
+    return _trajectory(
+        t0_s,
+        slot_s,
+        np.vstack([sol.p, tail.p[h + 1 :]]),
+        np.vstack([sol.v, tail.v[h + 1 :]]),
+        np.vstack([sol.a, tail.a[h + 1 :]]),
+        np.vstack([sol.j, tail.j[h:]]),
     )
 
 
@@ -530,6 +563,7 @@ def _compress(
     unserv: dict[int, str],
     t_start: float,
     clock: Callable[[], float],
+    early_accept: bool = False,
 ) -> PlanResult:
     """Shorten the horizon of a feasible plan towards minimum time (P0 also minimises over N).
 
@@ -573,6 +607,9 @@ def _compress(
         problem = ScaProblem.build(mission, ctx.channel, state, n_try, jam_slots, bits, config=config)
         kappa, _, _ = update_masks(problem, p_init, None, None)
         ok = False
+        accept: Callable[[QpSolution], bool] | None = None
+        if early_accept:
+            accept = partial(_passes, ctx, state, jam=jam_slots, bits=bits, unserv=unserv)
         try:
             out = run_sca(
                 problem,
@@ -581,6 +618,7 @@ def _compress(
                 sub_for(problem),
                 max_iters=min(iters_cap, COMPRESS_MAX_ITERS),
                 tol=mission.planner.sca_tol,
+                accept=accept,
             )
         except SolverFailed:
             out = None
@@ -592,7 +630,7 @@ def _compress(
                 mission, ctx.channel, traj, jam_slots, bits, start=state, unservable=unserv
             )
         if ok and out is not None:
-            status: StatusName = "converged" if out.converged else "max_iters"
+            status: StatusName = "converged" if out.converged or out.accepted else "max_iters"
             best = replace(
                 result,
                 trajectory=traj,

@@ -115,6 +115,7 @@ class Replanner:
                 retries=2,
                 warm_retry_iters=WARM_RETRY_ITERS,
                 horizon_cap=self.horizon_slots,
+                early_accept=True,
                 compress=warm is None,
                 clock=self.clock,
                 trace=trace,

@@ -42,6 +42,7 @@ slacks. Constraints:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Protocol
 
@@ -417,6 +418,7 @@ class ScaOutcome:
     objectives: tuple[float, ...]
     slacks_active: tuple[str, ...]
     history: tuple[QpSolution, ...] = ()
+    accepted: bool = False  # stopped early: ``accept`` took this iterate
 
 
 def _slack_notes(sol: QpSolution, tol: float = 1e-4) -> tuple[str, ...]:
@@ -441,11 +443,15 @@ def run_sca(
     max_iters: int,
     tol: float,
     keep_history: bool = False,
+    accept: Callable[[QpSolution], bool] | None = None,
 ) -> ScaOutcome:
     """Algorithm 4: solve P1 at p^r, move p^r to the solution, until the objective settles.
 
     Stops when the relative change of the subproblem objective is below ``tol``
-    (after κ and λ have stopped changing) or after ``max_iters`` iterations.
+    (after κ and λ have stopped changing) or after ``max_iters`` iterations —
+    or, with ``accept``, at the first iterate it accepts (a receding-horizon
+    planner takes the first plan that passes the exact check; the following
+    replans keep iterating from it).
     """
     cfg = problem.config
     p_ref = np.asarray(p_init, dtype=float).copy()
@@ -458,6 +464,7 @@ def run_sca(
     sol: QpSolution | None = None
     lin: Linearization | None = None
     converged = False
+    accepted = False
     it = 0
     for it in range(1, max_iters + 1):
         lin = linearize(problem, p_ref, kappa, lam_xy, lam_z, prox)
@@ -476,6 +483,10 @@ def run_sca(
             exact = _exact_rates(problem, sol.p)
             if np.any((exact < model - 0.1 * cfg.rate_margin) & lin.kappa):
                 prox = min(prox * cfg.prox_growth, cfg.prox_max)
+        if accept is not None and accept(sol):
+            accepted = True
+            p_ref = sol.p
+            break
         if len(objectives) >= 2 and not masks_changed:
             prev = objectives[-2]
             if abs(sol.objective - prev) <= tol * max(abs(prev), 1e-9):
@@ -492,4 +503,5 @@ def run_sca(
         objectives=tuple(objectives),
         slacks_active=_slack_notes(sol),
         history=tuple(history),
+        accepted=accepted,
     )

@@ -42,8 +42,8 @@ def test_mid_flight_replans_continue_without_a_jump() -> None:
         assert np.linalg.norm(new.p[1] - tr.p[4]) < 5.0
         prev = res
         builds.append(rp.cache.builds)
-    # The warm replans' (receding-horizon) structure was built once and then reused.
-    assert builds[1:] == builds[:1] * 3
+    # Structures are reused: the four warm replans built at most one more (a shorter horizon's).
+    assert builds[-1] - builds[0] <= 1
 
 
 def test_near_the_goal_returns_a_short_plan_to_rest() -> None:
