@@ -147,7 +147,13 @@ class Supervisor:
     def status(self) -> StatusSnapshot:
         companion = self._companion
         if companion is not None and companion.conn is not None:
-            return self._flight_status(companion)
+            try:
+                return self._flight_status(companion)
+            except Exception as exc:
+                # Keep the phase on the ground's screen even if the detailed status is broken.
+                _log.debug("flight status failed", exc_info=True)
+                return StatusSnapshot(phase=str(companion.events.phase), mission=companion.mission.name,
+                                      extra={**self._extra(), "status_error": f"{type(exc).__name__}: {exc}"})
         phase = companion.events.phase if companion is not None else Phase.IDLE
         m = self._mission
         sensors = () if m is None else tuple(SensorStatus(s.id, bits_collected=0, bits_required=s.data_bits)
@@ -223,9 +229,9 @@ class Supervisor:
             try:
                 records.append(await self._fly(mission, out))
             except UavdcError as exc:
-                # The flight could not even start (e.g. the MAVLink link would not open): say so, stay up.
-                self._sink(f"flight of {mission.name!r} could not start: {exc}", kind="error")
-                _log.error("flight of %r could not start: %s", mission.name, exc)
+                # E.g. the MAVLink link would not open: say so and stay up for the next start or mission.
+                self._sink(f"flight of {mission.name!r} failed: {exc}", kind="error")
+                _log.error("flight of %r failed: %s", mission.name, exc)
         return records
 
     async def fly(self, mission: Mission) -> FlightRecord:
@@ -244,18 +250,24 @@ class Supervisor:
         config = replace(self.config, out_dir=out)
         self._cancel_reason = None
         self._sink(f"flight {number}: {mission.name!r} starting", kind="flight")
+        flown = False
         try:
             companion = self._factory(mission, config, self._forward)
             self._companion = companion
             async with companion:
+                flown = True
                 outcome = await self._run_flight(companion)
                 stats = companion.streamer.interval_stats_ms() if companion.streamer else {}
                 replans, failed = companion.replans, companion.replans_failed
         finally:
             self._companion = None
             self._flight_task = None
-            self._mission = None
-            self._state = SupervisorState.IDLE
+            if flown:
+                self._mission = None  # spent: the next flight needs the next mission
+                self._state = SupervisorState.IDLE
+            else:
+                # It never started (e.g. the MAVLink link would not open): keep it for another start.
+                self._state = SupervisorState.READY
         summary = None
         if out is not None:
             summary = write_summary(out, mission, outcome, extra={
@@ -296,8 +308,9 @@ class Supervisor:
     @staticmethod
     def _cancelled_outcome(companion: Companion, reason: str) -> FlightOutcome:
         companion.events.emit("command", reason)
-        sensors = [{"id": s.id, "servable": True, "reason": None, "bits_required": s.data_bits,
-                    "bits_collected": 0.0} for s in companion.mission.sensors]
+        sensors = [{"id": s.id, "servable": i not in companion.unservable, "reason": companion.unservable.get(i),
+                    "bits_required": s.data_bits, "bits_collected": float(companion.bits_received[i])}
+                   for i, s in enumerate(companion.mission.sensors)]
         return FlightOutcome(completed=False, reason=reason, phase=companion.events.phase, sensors=sensors,
                              events=list(companion.events.history))
 

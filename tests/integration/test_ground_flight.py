@@ -341,3 +341,25 @@ async def test_cli_run_with_mqtt_waits_for_a_mission(broker: Broker, tmp_path: P
         await obs.until(lambda: obs.of("online")[-1] == {"online": False}, timeout_s=10)
     assert proc.returncode == 0, stderr.decode()[-3000:]
     assert "Traceback" not in stderr.decode()
+
+
+async def test_a_flight_that_cannot_start_keeps_the_mission(broker: Broker, tmp_path: Path) -> None:  # noqa: F811
+    """The autopilot link will not open (TCP refused): the ground hears why, the mission stays loaded."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:  # a TCP port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sup = Supervisor(RuntimeConfig(connect=(f"tcp:127.0.0.1:{port}",), out_dir=tmp_path / "record"))
+    async with observing(broker, "ground-8") as obs, ground_link_for(_settings(broker), sup) as link:
+        await asyncio.wait_for(link.wait_connected(), 10)
+        serving = asyncio.create_task(sup.serve())
+        code, _ = await upload(_settings(broker), MISSION, timeout_s=10)
+        assert code == 0
+        errors = lambda: [e["text"] for e in obs.of("events") if e["kind"] == "error"]  # noqa: E731
+        for attempt in (1, 2):  # and again: the mission was kept for another start
+            await publish(broker, TOPICS.command, [command("start")])
+            await obs.until(lambda n=attempt: len(errors()) >= n, timeout_s=20)
+            assert sup.state is SupervisorState.READY and sup.mission is not None
+        assert not serving.done()
+        serving.cancel()
+    assert all("failed: cannot connect" in t for t in errors()) and len(errors()) == 2, errors()
+    assert sup.last_flight is None
