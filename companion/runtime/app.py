@@ -560,6 +560,18 @@ class Companion:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._replan_now.wait(), self.clock.wall_s(period))
 
+    async def _warm_up_planner(self) -> None:
+        """Plan once from the take-off point while climbing: the worker process starts, imports and builds
+        its solver structures now, so the first real replan after take-off is a warm one."""
+        assert self.worker is not None
+        st = self.measured_state()
+        if st is None:
+            return
+        hover = VehicleState.at_rest([float(st.p[0]), float(st.p[1]), self.mission.takeoff_h_m], t_s=st.t_s)
+        outcome = await self.worker.replan(hover, self._planner_jammers(st.t_s), self._planner_bits())
+        ms = outcome.wall_ms if isinstance(outcome, ReplanFailure) else outcome.result.stats.ms
+        self.events.emit("replan", f"planner warmed up ({ms:.0f} ms)")
+
     def _on_guard(self, reason: str) -> None:
         self.events.emit("guard", f"setpoint refused ({reason}); holding")
         self._replan_now.set()
@@ -689,6 +701,7 @@ class Companion:
             assert self.streamer is not None
             self._spawn(self._watchdog(), "watchdog")
             self._spawn(self._replan_loop(), "replan")
+            self._spawn(self._warm_up_planner(), "planner-warm-up")
             await self._takeoff()
             self.events.enter(self._collect_phase(), "mission started")
             self._replan_now.set()
