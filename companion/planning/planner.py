@@ -371,6 +371,8 @@ def plan_from_state(
             try:
                 if solver != "fast" or problem.moving_end:
                     raise  # the reference model ends at rest: no fallback for a receding head
+                if isinstance(sub, FastSubproblemSolver) and sub.last_infeasible:
+                    raise  # certified infeasible (after a fresh setup): the reference model agrees
                 # The embedded solver can fail numerically where the conic reference does not.
                 log.append("fallback")
                 outcome = run_sca(

@@ -123,6 +123,8 @@ class FastSubproblemSolver:
         self.backend: Backend = backend
         self._build(problem)
         self._solver: Any = None
+        self._updates = 0  # solves since the last setup
+        self.last_infeasible = False  # the last failure was a certificate of infeasibility
         self.last_iterations = 0
 
     def compatible(self, problem: ScaProblem) -> bool:
@@ -389,8 +391,17 @@ class FastSubproblemSolver:
                 P=self.P, c=num["c"], G=self.G, h_l=num["hl"], h_u=num["hu"], x_l=num["xl"], x_u=num["xu"]
             )
         status = self._solver.solve()
+        if status != piqp.PIQP_SOLVED and self._updates > 0:
+            # The equilibration kept from the first setup can be poor for far-off numbers
+            # (other κ/λ rows, a different horizon): set up afresh once before giving up.
+            self._solver = None
+            self._updates = 0
+            return self._solve_piqp(num)
         if status != piqp.PIQP_SOLVED:
+            self.last_infeasible = status in (piqp.PIQP_PRIMAL_INFEASIBLE, piqp.PIQP_DUAL_INFEASIBLE)
             raise SolverFailed(f"fast subproblem (piqp): {status}")
+        self.last_infeasible = False
+        self._updates += 1
         return np.asarray(self._solver.result.x, dtype=float), "solved", int(self._solver.result.info.iter)
 
     def _stacked(self, num: dict[str, Any]) -> tuple[sp.csc_matrix, FloatArray, FloatArray]:
