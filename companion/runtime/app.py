@@ -47,7 +47,7 @@ from companion.planning.types import Corridor, JammerEstimate, PlanResult, Unser
 from companion.runtime.autopilot import Autopilot, VehicleMode, adapter_for, sleep_until
 from companion.runtime.clock import VehicleClock
 from companion.runtime.guard import SetpointGuard
-from companion.runtime.phases import Event, EventLog, Phase
+from companion.runtime.phases import Event, EventLog, Phase, TransitionError
 from companion.runtime.planner_worker import PlannerWorker, ReplanFailure, ReplanOutcome
 from companion.runtime.setpoints import HoldSource, SetpointStreamer, SplineSource
 
@@ -151,6 +151,13 @@ class Companion:
     # ------------------------------------------------------------------ lifecycle
 
     async def __aenter__(self) -> Companion:
+        try:
+            return await self._enter()
+        except BaseException:
+            await self._stack.aclose()  # undo whatever was opened before the failure
+            raise
+
+    async def _enter(self) -> Companion:
         from companion.estimation.tracker import JammerTracker
 
         out = self.config.out_dir
@@ -791,8 +798,15 @@ class Companion:
         phase = self.events.phase
         if phase in (Phase.IDLE, Phase.DONE):
             return f"not flying ({phase})"
-        if self.conn is None or self.autopilot is None:
-            return "no vehicle yet"
+        if phase == Phase.PREFLIGHT or self.conn is None or self.autopilot is None:
+            return "not airborne yet"
+        try:
+            return self._request(command, phase)
+        except TransitionError as exc:  # e.g. a command racing a phase change
+            return str(exc)
+
+    def _request(self, command: str, phase: Phase) -> str | None:
+        assert self.autopilot is not None
         if command == "abort":
             if phase in (Phase.ABORT, Phase.RTL, Phase.LAND):
                 return f"already in {phase}"
