@@ -308,14 +308,17 @@ class Companion:
         while loop.time() < deadline:
             org = self._latest("GPS_GLOBAL_ORIGIN")
             if org is not None:
-                return Geodetic(org.latitude * 1e-7, org.longitude * 1e-7, org.altitude * 1e-3)
+                g = Geodetic(org.latitude * 1e-7, org.longitude * 1e-7, org.altitude * 1e-3)
+                if _plausible_origin(g):
+                    return g
             home = self._latest("HOME_POSITION")
             if home is not None and loop.time() - asked > 0.5:
                 # HOME_POSITION's x, y, z is home in the local frame: origin = home shifted back.
                 g = Geodetic(home.latitude * 1e-7, home.longitude * 1e-7, home.altitude * 1e-3)
                 from companion.frames import LocalFrame
 
-                return LocalFrame(g).geodetic_from_ned([-home.x, -home.y, -home.z])
+                if _plausible_origin(g) and all(math.isfinite(c) for c in (home.x, home.y, home.z)):
+                    return LocalFrame(g).geodetic_from_ned([-home.x, -home.y, -home.z])
             if loop.time() - asked > 2.0:
                 asked = loop.time()
                 for msg_id in (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, mavlink.MAVLINK_MSG_ID_HOME_POSITION):
@@ -868,6 +871,12 @@ class Companion:
             ms = f"{self.solve_ms[-1]:.1f} ms" if self.solve_ms else "-"
             print(f"t={self.clock.now():6.1f}s {self.events.phase:<8} {pos} {bits} replan {ms}", file=out,
                   flush=True)
+
+
+def _plausible_origin(g: Geodetic) -> bool:
+    """A vehicle origin the frame map can use: a real place (absurd ones would poison every setpoint)."""
+    return (all(math.isfinite(c) for c in (g.lat_deg, g.lon_deg, g.alt_m))
+            and abs(g.lat_deg) <= 90.0 and abs(g.lon_deg) <= 180.0 and -1000.0 <= g.alt_m <= 10_000.0)
 
 
 def default_progress() -> TextIO:

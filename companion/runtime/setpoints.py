@@ -168,6 +168,10 @@ class SetpointStreamer:
         ned = self.frame_map.ned_from_mission(p)
         vn = self.frame_map.ned_vector_from_mission(v)
         an = self.frame_map.ned_vector_from_mission(a)
+        if not (np.all(np.isfinite(ned)) and np.all(np.isfinite(vn)) and np.all(np.isfinite(an))):
+            # The guard judged the mission frame; a broken frame map (bad vehicle origin) must not leak NaNs.
+            self._refuse("non-finite setpoint in the vehicle frame")
+            return
         msg = self._link.mav.set_position_target_local_ned_encode(
             self._boot_ms() & 0xFFFFFFFF, self._target[0], self._target[1], mavlink.MAV_FRAME_LOCAL_NED,
             TYPE_MASK_POS_VEL_ACC_YAW,
