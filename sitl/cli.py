@@ -10,6 +10,7 @@ import sys
 from collections.abc import Sequence
 
 from companion.errors import UavdcError, UsageError, exit_code_for
+from companion.link.signing import add_signing_argument, read_key_file
 from companion.mission import Faults, Mission, load_mission
 from sitl.payloads_only import PayloadsOnly, parse_udp_url
 from sitl.server import Sitl
@@ -37,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-payloads", action="store_true",
                    help="the autopilot alone, no radio or bearing sensor (pair with a --payloads-only instance)")
     p.add_argument("--vehicle", default=None, help="autopilot URL for --payloads-only (udpout:H:P or udpin:H:P)")
+    add_signing_argument(p)
     g = p.add_argument_group("faults (override mission sim.faults)")
     g.add_argument("--loss", type=float, default=None)
     g.add_argument("--loss-up", type=float, default=None)
@@ -87,6 +89,8 @@ async def _run(args: argparse.Namespace) -> int:
     if args.payloads_only:
         if not args.vehicle:
             raise UsageError("--payloads-only needs --vehicle URL")
+        if args.signing_key_file:
+            raise UsageError("--signing-key-file is not supported with --payloads-only")
         async with PayloadsOnly(mission, vehicle_url=args.vehicle, listen=listen, seed=args.seed):
             print(f"uavdc-sitl: payloads on udp:{listen[0]}:{listen[1]}", file=sys.stderr, flush=True)
             await stop.wait()
@@ -101,6 +105,7 @@ async def _run(args: argparse.Namespace) -> int:
         position_noise_m=args.position_noise_m,
         peers=[_host_port(p) for p in args.peer],
         payloads=not args.no_payloads,
+        signing_key=read_key_file(args.signing_key_file) if args.signing_key_file else None,
     ) as sitl:
         print(f"uavdc-sitl: {args.autopilot} on udp:{listen[0]}:{sitl.port}", file=sys.stderr, flush=True)
         if args.duration is not None:

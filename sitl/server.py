@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from companion.link.dialect import uavdc as mavlink
+from companion.link.signing import UNSIGNED_OK, signing_timestamp
 from companion.mission import Faults, Mission
 from sitl.clock import Clock, RealClock, VirtualClock
 from sitl.core import AUTOPILOT_COMPONENT, SYSTEM_ID, SimCore, Truth
@@ -70,6 +71,7 @@ class Sitl:
         position_noise_m: float = 0.0,
         peers: list[Address] | None = None,
         payloads: bool = True,
+        signing_key: bytes | None = None,
     ) -> None:
         self.mission = mission
         self.listen = listen
@@ -90,8 +92,9 @@ class Sitl:
         self.counters: dict[str, int] = self.core.counters
         # Fixed peers get telemetry without sending first (like PX4 SITL's stream to a GCS on 14550).
         self.peers: list[Address] = list(peers or [])
-        self._parser = DatagramParser()
-        self._packers = {c: Packer(SYSTEM_ID, c) for c in _OUR_COMPONENTS if c}
+        self._signing = _signing_state(signing_key) if signing_key is not None else None
+        self._parser = DatagramParser(self._signing)
+        self._packers = {c: Packer(SYSTEM_ID, c, self._signing) for c in _OUR_COMPONENTS if c}
         self._transport: asyncio.DatagramTransport | None = None
         self._task: asyncio.Task[None] | None = None
         self._inbox: list[tuple[float, int, mavlink.MAVLink_message, Address]] = []
@@ -114,6 +117,8 @@ class Sitl:
         if self._own_clock:
             self.clock = RealClock(speedup=self.speedup)  # t = 0 at boot, not at construction
         self.core.unix_epoch_s = self.clock.unix_epoch_s() - self.clock.now_s()
+        if self._signing is not None:
+            self._signing.timestamp = signing_timestamp(self.clock.unix_epoch_s())
         self._task = asyncio.create_task(self._run(), name="sitl-loop")
         return self
 
@@ -229,6 +234,10 @@ class Sitl:
             if not self._for_us(msg):
                 self._count("rx_other_system")
                 continue
+            if self._signing is not None and not msg.get_signed() and msg.get_type() not in UNSIGNED_OK:
+                # As PX4/ArduPilot with signing on: unsigned or wrongly signed commands are not obeyed.
+                self._count("rx_unsigned_rejected")
+                continue
             if self.on_message is not None:
                 self.on_message(msg)
             delay = self.faults.delay_s()
@@ -271,9 +280,26 @@ class Sitl:
                 else:
                     self._sendto_all(buf)
 
+    @property
+    def signing(self) -> mavlink.MAVLinkSigning | None:
+        """The shared signing state (key, replay table, counters), or None when signing is off."""
+        return self._signing
+
     def _sendto_all(self, buf: bytes) -> None:
         if self._transport is None or self._transport.is_closing():
             return
         for peer in self.peers:
             self._transport.sendto(buf, peer)
         self._count("tx_datagrams")
+
+
+def _signing_state(key: bytes) -> mavlink.MAVLinkSigning:
+    """One signing state for the whole vehicle: every component signs, every packet is checked."""
+    if len(key) != 32:
+        raise ValueError(f"MAVLink signing key must be 32 bytes, got {len(key)}")
+    state = mavlink.MAVLinkSigning()
+    state.secret_key = key
+    state.sign_outgoing = True
+    # pymavlink's callback sees only the message id; the policy (UNSIGNED_OK) runs in _datagram.
+    state.allow_unsigned_callback = lambda _mav, _msg_id: True
+    return state

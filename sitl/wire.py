@@ -18,12 +18,22 @@ class ParseResult:
 
 
 class DatagramParser:
-    """Parses one UDP datagram at a time; a datagram's leftovers never leak into the next."""
+    """Parses one UDP datagram at a time; a datagram's leftovers never leak into the next.
+
+    With a signing state (shared with the :class:`Packer` s: one key, one replay table), a
+    signature that does not verify leaves the message unsigned (``get_signed()`` False); what to
+    do with unsigned messages is the caller's policy.
+    """
+
+    def __init__(self, signing: mavlink.MAVLinkSigning | None = None) -> None:
+        self.signing = signing
 
     def parse(self, data: bytes) -> ParseResult:
         res = ParseResult()
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
+        if self.signing is not None:
+            parser.signing = self.signing
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises assorted errors on hostile input; one bad datagram only
@@ -45,8 +55,10 @@ class DatagramParser:
 class Packer:
     """One MAVLink sender identity (system 1, one component) with its own sequence numbers."""
 
-    def __init__(self, system: int, component: int) -> None:
+    def __init__(self, system: int, component: int, signing: mavlink.MAVLinkSigning | None = None) -> None:
         self._mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
+        if signing is not None:
+            self._mav.signing = signing  # signs every packet when the state says sign_outgoing
 
     def pack(self, msg: mavlink.MAVLink_message) -> bytes:
         buf = msg.pack(self._mav)
