@@ -1,9 +1,11 @@
 """MAVLink 2 signing over real UDP: the SITL obeys only signed commands and setpoints, signs its own
-output, and a signing companion ignores unsigned or wrongly signed payload reports."""
+output, a signing companion ignores unsigned or wrongly signed payload reports, and a signed
+closed-loop flight completes."""
 
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import socket
 from pathlib import Path
@@ -15,12 +17,16 @@ from companion.errors import CommandTimeout, LinkLost
 from companion.link.connection import MavConnection
 from companion.link.dialect import uavdc as mavlink
 from companion.link.signing import signing_from_key_file, signing_timestamp
+from companion.mission import load_mission
+from companion.runtime import app
+from companion.runtime.app import Companion, RuntimeConfig
 from sitl.server import Sitl
 
 pytestmark = pytest.mark.timeout(60)
 
 M = mavlink
 PASSPHRASE = b"shared out of band\n"
+NO_JAMMING = Path(__file__).resolve().parents[2] / "missions" / "paper-no-jamming.json"
 STRANGER = (1, 190)  # another party on the vehicle's system id (a spoofing GCS)
 
 
@@ -141,3 +147,24 @@ async def test_signing_companion_ignores_unsigned_payload_injections(
     assert all(m.get_signed() for m in got)
     assert not any(m.get_type() == "SENSOR_LINK" and m.bits_received == 4_000_000_000 for m in got)
     assert not any(m.get_type() == "JAMMER_BEARING" and m.stddev_deg == pytest.approx(0.1) for m in got)
+
+
+async def test_signed_closed_loop_flight_completes(
+    start_sitl: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    signing = signing_from_key_file(_key_file(tmp_path))
+    assert signing is not None
+    mission = load_mission(NO_JAMMING)
+    speedup = 5.0
+    sitl: Sitl = await start_sitl(mission, speedup=speedup, seed=3, signing_key=signing.key)
+    # The runtime's connection, signing with the shared key (what ``--signing-key-file`` wires in).
+    monkeypatch.setattr(app, "MavConnection", functools.partial(MavConnection, signing=signing))
+    config = RuntimeConfig(connect=(f"udpout:127.0.0.1:{sitl.port}",), out_dir=tmp_path / "out", time_scale=speedup)
+    async with Companion(mission, config) as companion:
+        outcome = await asyncio.wait_for(companion.fly(), 300.0)
+        assert companion.conn is not None
+        rejected_by_us = companion.conn.counters.unsigned_rejected
+    assert outcome.completed, outcome.reason
+    assert sitl.counters.get("rx_unsigned_rejected", 0) == 0  # everything the companion sent was signed
+    assert rejected_by_us == 0  # and everything the vehicle sent verified
+    assert sitl.signing is not None and sitl.signing.goodsig_count > 100
