@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from companion.link.dialect import uavdc as mavlink
+from companion.link.signing import VerifyFirstMAVLink
 
 __all__ = ["DatagramParser", "Packer", "ParseResult"]
 
@@ -30,7 +31,7 @@ class DatagramParser:
 
     def parse(self, data: bytes) -> ParseResult:
         res = ParseResult()
-        parser = mavlink.MAVLink(None)
+        parser = mavlink.MAVLink(None) if self.signing is None else VerifyFirstMAVLink(None)
         parser.robust_parsing = True
         if self.signing is not None:
             parser.signing = self.signing

@@ -35,7 +35,7 @@ from typing import Any, Self
 from companion.errors import CommandRejected, CommandTimeout, LinkError, LinkLost
 from companion.link.clock import LinkClock
 from companion.link.dialect import uavdc as mavlink
-from companion.link.signing import Signing, signing_timestamp
+from companion.link.signing import Signing, VerifyFirstMAVLink, signing_timestamp
 from companion.link.telemetry import DEFAULT_QUEUE_LEN, MessageStream, Received, Telemetry
 from companion.link.tlog import TlogWriter
 from companion.link.transport import Transport, open_transport
@@ -206,7 +206,7 @@ class MavConnection:
         self._tasks.append(self._group.create_task(coro, name=name))
 
     def _make_link(self, transport: Transport) -> _Link:
-        parser = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=self.component_id)
+        parser = VerifyFirstMAVLink(None, srcSystem=self.system_id, srcComponent=self.component_id)
         parser.robust_parsing = True
         parser.signing = self._mav.signing  # one signing state: keys, timestamps, stream replay table
         return _Link(transport=transport, parser=parser, name=transport.name)

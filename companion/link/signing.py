@@ -21,11 +21,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.errors import UsageError
+from companion.link.dialect import uavdc as mavlink
 
 __all__ = [
     "SIGNING_EPOCH_UNIX_S",
     "UNSIGNED_OK",
     "Signing",
+    "VerifyFirstMAVLink",
     "accept_link_status_only",
     "add_signing_argument",
     "read_key_file",
@@ -59,6 +61,24 @@ class Signing:
 
     def __repr__(self) -> str:  # never print the key
         return f"Signing(key=<32 bytes>, link_id={self.link_id})"
+
+
+class VerifyFirstMAVLink(mavlink.MAVLink):
+    """pymavlink's parser, checking a signature before it lets the packet touch the replay table.
+
+    pymavlink records a stream's timestamp before it compares the signature, so one forged packet
+    with a far-future timestamp would make every later genuine packet of that (link, system,
+    component) stream "old": a denial of service by anyone on the link. A packet whose signature
+    does not verify is refused here without changing any signing state.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        key = self.signing.secret_key
+        if key is None or len(msgbuf) < mavlink.MAVLINK_SIGNATURE_BLOCK_LEN:
+            return False
+        if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        return bool(super().check_signature(msgbuf, srcSystem, srcComponent))
 
 
 def signing_timestamp(unix_s: float) -> int:
