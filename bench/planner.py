@@ -2,7 +2,8 @@
 
 Measures on missions/paper-dynamic-jamming.json (median and p95 over the runs):
 (a) a cold plan (``plan_mission``), (b) a warm replan (one receding-horizon step
-from the previous solution), (c) one SCA subproblem, fast path vs the CVXPY
+from the previous solution; closed-loop replans of a recorded flight are
+replayed by ``python -m bench.replay_replans``), (c) one SCA subproblem, fast path vs the CVXPY
 reference, (d) one B-spline setpoint evaluation; where the time of a warm
 replan goes; and a scaling table of one fast subproblem over N, SNs and
 obstacles on synthetic missions (seeded). Prints a table and writes
@@ -27,7 +28,8 @@ from companion.mission import Mission, load_mission, parse_mission
 from companion.motion import mission_jammers_at
 from companion.planning.bspline import UniformBSpline
 from companion.planning.check import check_trajectory
-from companion.planning.initial_path import build_initial_path
+from companion.planning.corridor import find_corridors
+from companion.planning.initial_path import build_initial_path, flight_height_m
 from companion.planning.planner import (
     _initial_horizon,
     _per_slot_jammers,
@@ -104,7 +106,22 @@ def warm_replan(m: Mission, runs: int) -> tuple[dict[str, float], dict[str, Any]
     last = results[-1]
     # Where the time of one warm replan goes.
     ctx = context_for(m, jams, channel=rp.channel)
+    box = m.box()
+    ids = [s.id for s in m.sensors]
     parts: dict[str, Any] = {
+        "attempts": "+".join(rp.last_trace),
+        "corridors_ms": timed(
+            lambda: find_corridors(
+                ctx.channel,
+                ctx.jammers_xyh,
+                flight_height_m(m),
+                box=box,
+                sensor_ids=ids,
+                jammer_radius_m=ctx.jammer_radius_m,
+            ),
+            runs,
+        )["median_ms"],
+        # Built by cold attempts only (a warm replan needs just the corridors).
         "initial_path_ms": timed(
             lambda: build_initial_path(
                 m, ctx.channel, state, ctx.jammers_xyh, bits, jammer_radius_m=ctx.jammer_radius_m
