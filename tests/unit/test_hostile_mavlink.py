@@ -398,3 +398,23 @@ def test_the_handlers_do_use_good_frames() -> None:
     assert out["tracker"].counters.received == 1
     assert out["history"][-1][0] == 4321
     assert out["clock"].now() >= 123.0
+
+
+def test_a_flood_is_bounded_and_does_not_stop_the_handlers() -> None:
+    # 10,000 bearings and sensor reports at once (a 10 kHz flood for a second): the handlers keep up
+    # or drop the oldest, the tracker rate-limits, and a good report after the flood still counts.
+    start_ned = FRAME.ned_from_mission([250.0, 0.0, 30.0])
+    flood = [
+        (("lpos", (1_000, *map(float, start_ned), 0.0, 0.0, 0.0)), 1),
+        (("bearing", (1, 0, 45.0, math.nan, 2.0, math.nan)), 5_000),
+        (("sensor", (1, 0, 10.0, 5000.0, 100, 200_000)), 5_000),
+        (("sensor", (1, 0, 10.0, 5000.0, 777, 200_000)), 1),
+    ]
+    out = asyncio.run(_drive_handlers(flood))
+    assert out["errors"] == [] and all(out["alive"])
+    tracker = out["tracker"].counters
+    assert 1 <= tracker.received <= 5_000 and tracker.accepted + tracker.buffered <= tracker.received
+    assert tracker.accepted < 100  # duplicates at one instant are not 5,000 independent bearings
+    assert out["history"][-1][0] == 777
+    # The receive buffer sheds what the loop cannot take (like a full UDP socket), never the link.
+    assert 3 <= out["counters"].rx_messages <= 10_002
