@@ -37,7 +37,7 @@ import numpy as np
 
 from companion.mission import Mission, load_mission
 from companion.planning.bspline import UniformBSpline
-from companion.planning.replanner import Replanner
+from companion.planning.replanner import HORIZON_SLOTS, Replanner
 from companion.planning.types import JammerEstimate, PlanResult, VehicleState
 
 # The runtime takes an SN back only after this many replans in a row found a corridor for it.
@@ -129,9 +129,14 @@ class ReplayRow:
 
 
 def replay(
-    mission: Mission, records: list[LoggedReplan], *, reanchor_m: float, limit: int | None = None
+    mission: Mission,
+    records: list[LoggedReplan],
+    *,
+    reanchor_m: float,
+    limit: int | None = None,
+    horizon_slots: int | None = HORIZON_SLOTS,
 ) -> Iterator[ReplayRow]:
-    rp = Replanner(mission)
+    rp = Replanner(mission, horizon_slots=horizon_slots)
     ids = [s.id for s in mission.sensors]
     unservable: set[str] = set()
     streak: dict[str, int] = {}
@@ -238,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--limit", type=int, default=None, help="replay only the first N replans")
     ap.add_argument("--reanchor-m", type=float, default=5.0, help="beyond this the logged start is used")
     ap.add_argument("--profile-lines", type=int, default=25)
+    ap.add_argument("--horizon-slots", type=int, default=HORIZON_SLOTS, help="receding head (0 = whole horizon)")
     ap.add_argument("--rows", action="store_true", help="print one line per replan")
     ap.add_argument("--json", type=Path, help="write the summary here")
     args = ap.parse_args(argv)
@@ -255,7 +261,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     prof = cProfile.Profile()
     prof.enable()
-    rows = list(replay(mission, records, reanchor_m=args.reanchor_m, limit=args.limit))
+    horizon = args.horizon_slots if args.horizon_slots > 0 else None
+    rows = list(replay(mission, records, reanchor_m=args.reanchor_m, limit=args.limit, horizon_slots=horizon))
     prof.disable()
     if args.rows:
         print(
