@@ -91,13 +91,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         from companion.ground.cli_support import settings_from_args
         from companion.runtime.supervisor import simulate_with_ground
 
+        if args.signing_key_file is not None:
+            raise UsageError("--signing-key-file with --mqtt is not supported by simulate yet")
+
         record = simulate_with_ground(Path(args.mission), mission, out, settings_from_args(args, vehicle="1"),
                                       speedup=args.speedup, autopilot=args.autopilot,
                                       progress=None if args.quiet else sys.stderr)
         outcome, summary = record.outcome, record.summary
     else:
+        key = Path(args.signing_key_file) if args.signing_key_file else None
         outcome, summary = simulate(Path(args.mission), mission, out, speedup=args.speedup,
-                                    autopilot=args.autopilot, progress=None if args.quiet else sys.stderr)
+                                    autopilot=args.autopilot, progress=None if args.quiet else sys.stderr,
+                                    signing_key_file=key)
     _print_outcome(mission.name, outcome, summary, out)
     if not args.no_report:
         _report(out)
@@ -121,8 +126,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else None
     if args.time_scale <= 0:
         raise UsageError("--time-scale must be > 0")
+    from companion.link.signing import signing_from_key_file
+
     config = RuntimeConfig(connect=tuple(args.connect), out_dir=out, target_system=args.system,
-                           time_scale=args.time_scale, progress=None if args.quiet else sys.stderr)
+                           time_scale=args.time_scale, progress=None if args.quiet else sys.stderr,
+                           signing=signing_from_key_file(args.signing_key_file))
     if args.mqtt is not None:
         return _run_with_ground(args, config, mission)
     assert mission is not None
@@ -198,6 +206,7 @@ def _cmd_review(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from companion.ground.cli_support import add_mqtt_options, add_upload_parser, add_watch_parser
+    from companion.link.signing import add_signing_argument
 
     p = argparse.ArgumentParser(
         prog="companion",
@@ -229,6 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--no-report", action="store_true", help="skip the HTML report")
     sm.add_argument("--quiet", action="store_true", help="no progress line")
     add_mqtt_options(sm, required=False, vehicle_help="vehicle id on the ground link (default: 1)")
+    add_signing_argument(sm)
     sm.set_defaults(handler=_cmd_simulate)
 
     rn = sub.add_parser("run", help="fly a mission against a real autopilot (and payload links)")
@@ -242,6 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the autopilot is a simulator running K x real time (default 1: a real vehicle)")
     rn.add_argument("--quiet", action="store_true")
     add_mqtt_options(rn, required=False)
+    add_signing_argument(rn)
     rn.set_defaults(handler=_cmd_run)
 
     rv = sub.add_parser("review", help="figures and an HTML report from a flight record or any tlog")

@@ -41,6 +41,7 @@ from companion.errors import LinkError, LinkLost, UavdcError, VehicleError
 from companion.frames import FrameMap, Geodetic
 from companion.link.connection import MavConnection
 from companion.link.dialect import uavdc as mavlink
+from companion.link.signing import Signing
 from companion.mission import Mission
 from companion.planning.bspline import UniformBSpline
 from companion.planning.types import Corridor, JammerEstimate, PlanResult, Unservable, VehicleState
@@ -92,6 +93,7 @@ class RuntimeConfig:
     progress: TextIO | None = None
     progress_period_s: float = 2.0  # wall seconds
     max_reengage: int = 5
+    signing: Signing | None = None  # MAVLink 2 signing on every link (key shared with the vehicle)
 
 
 @dataclass(slots=True)
@@ -172,7 +174,7 @@ class Companion:
         self.conn = await self._stack.enter_async_context(MavConnection(
             list(self.config.connect), system_id=self.config.target_system, tlog=(out / "flight.tlog") if out else None,
             clock=link_clock, link_timeout_s=max(self.config.telemetry_timeout_s * 2, 3.0),
-            heartbeat_period_s=1.0 / self.config.time_scale,
+            heartbeat_period_s=1.0 / self.config.time_scale, signing=self.config.signing,
         ))
         self.worker = await self._stack.enter_async_context(
             PlannerWorker(self.mission, in_process=self.config.planner_in_process))

@@ -84,12 +84,21 @@ def write_summary(out: Path, mission: Mission, outcome: FlightOutcome, *, extra:
 
 def simulate(mission_path: Path, mission: Mission, out: Path, *, speedup: float, autopilot: str,
              progress: TextIO | None, sitl_args: list[str] | None = None,
-             planner_in_process: bool = False) -> tuple[FlightOutcome, dict[str, Any] | None]:
-    """Start the SITL, fly the mission closed-loop, write the record. Blocking (runs its own event loop)."""
+             planner_in_process: bool = False,
+             signing_key_file: Path | None = None) -> tuple[FlightOutcome, dict[str, Any] | None]:
+    """Start the SITL, fly the mission closed-loop, write the record. Blocking (runs its own event loop).
+
+    ``signing_key_file``: both sides sign with that key (MAVLink 2 signing) and drop unsigned commands.
+    """
+    from companion.link.signing import signing_from_key_file
+
     out.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
+    signing = signing_from_key_file(signing_key_file)
+    if signing_key_file is not None:
+        sitl_args = [*(sitl_args or []), "--signing-key-file", str(signing_key_file)]
     config = RuntimeConfig(connect=(f"udpout:127.0.0.1:{port}",), out_dir=out, time_scale=speedup,
-                           progress=progress, planner_in_process=planner_in_process)
+                           progress=progress, planner_in_process=planner_in_process, signing=signing)
     with sitl_process(mission_path, port, speedup=speedup, autopilot=autopilot, extra=sitl_args,
                       log=out / "sitl.log") as proc:
         result = asyncio.run(fly_and_record(mission, config))

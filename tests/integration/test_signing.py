@@ -5,7 +5,6 @@ closed-loop flight completes."""
 from __future__ import annotations
 
 import asyncio
-import functools
 import math
 import socket
 from pathlib import Path
@@ -18,7 +17,6 @@ from companion.link.connection import MavConnection
 from companion.link.dialect import uavdc as mavlink
 from companion.link.signing import signing_from_key_file, signing_timestamp
 from companion.mission import load_mission
-from companion.runtime import app
 from companion.runtime.app import Companion, RuntimeConfig
 from sitl.server import Sitl
 
@@ -149,17 +147,15 @@ async def test_signing_companion_ignores_unsigned_payload_injections(
     assert not any(m.get_type() == "JAMMER_BEARING" and m.stddev_deg == pytest.approx(0.1) for m in got)
 
 
-async def test_signed_closed_loop_flight_completes(
-    start_sitl: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+async def test_signed_closed_loop_flight_completes(start_sitl: Any, tmp_path: Path) -> None:
     signing = signing_from_key_file(_key_file(tmp_path))
     assert signing is not None
     mission = load_mission(NO_JAMMING)
     speedup = 5.0
     sitl: Sitl = await start_sitl(mission, speedup=speedup, seed=3, signing_key=signing.key)
-    # The runtime's connection, signing with the shared key (what ``--signing-key-file`` wires in).
-    monkeypatch.setattr(app, "MavConnection", functools.partial(MavConnection, signing=signing))
-    config = RuntimeConfig(connect=(f"udpout:127.0.0.1:{sitl.port}",), out_dir=tmp_path / "out", time_scale=speedup)
+    # What ``--signing-key-file`` wires in: the runtime's connection signs with the shared key.
+    config = RuntimeConfig(connect=(f"udpout:127.0.0.1:{sitl.port}",), out_dir=tmp_path / "out", time_scale=speedup,
+                           signing=signing)
     async with Companion(mission, config) as companion:
         outcome = await asyncio.wait_for(companion.fly(), 300.0)
         assert companion.conn is not None
