@@ -556,6 +556,7 @@ class Companion:
                 for j in jammers
             ],
             "bits_remaining": self.bits_remaining().tolist(),
+            "bits_requested": self._planner_bits().tolist(),  # what the planner was asked for (skipped SNs = 0)
         }
         self._planner_log.write(json.dumps(doc, allow_nan=False) + "\n")
 
