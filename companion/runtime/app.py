@@ -149,6 +149,7 @@ class Companion:
         self._stack = contextlib.AsyncExitStack()
         self._replan_now = asyncio.Event()
         self._latency_wall_s: list[float] = []
+        self._requested_bits = np.zeros(k)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -467,7 +468,8 @@ class Companion:
         jammers = self._planner_jammers(start.t_s)
         loop = asyncio.get_running_loop()
         t_sent = loop.time()
-        outcome = await self.worker.replan(start, jammers, self._planner_bits())
+        self._requested_bits = self._planner_bits()
+        outcome = await self.worker.replan(start, jammers, self._requested_bits)
         self._latency_wall_s = [*self._latency_wall_s[-19:], loop.time() - t_sent]
         self.replans += 1
         if isinstance(outcome, ReplanFailure):
@@ -556,7 +558,7 @@ class Companion:
                 for j in jammers
             ],
             "bits_remaining": self.bits_remaining().tolist(),
-            "bits_requested": self._planner_bits().tolist(),  # what the planner was asked for (skipped SNs = 0)
+            "bits_requested": self._requested_bits.tolist(),  # what the planner was asked for (skipped SNs = 0)
         }
         self._planner_log.write(json.dumps(doc, allow_nan=False) + "\n")
 
