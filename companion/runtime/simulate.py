@@ -18,14 +18,17 @@ import signal
 import socket
 import subprocess
 import sys
+from collections.abc import Callable, Coroutine
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, TextIO, TypeVar
 
 from companion.errors import UavdcError
 from companion.mission import Mission
 from companion.runtime.app import Companion, FlightOutcome, RuntimeConfig
 
-__all__ = ["fly_and_record", "free_udp_port", "simulate"]
+__all__ = ["fly_and_record", "free_udp_port", "run_against_sitl", "simulate"]
+
+T = TypeVar("T")
 
 
 def free_udp_port() -> int:
@@ -82,6 +85,24 @@ def write_summary(out: Path, mission: Mission, outcome: FlightOutcome, *, extra:
     return summary
 
 
+def run_against_sitl(mission_path: Path, out: Path, fly: Callable[[RuntimeConfig], Coroutine[Any, Any, T]], *,
+                     speedup: float, autopilot: str, sitl_args: list[str] | None = None,
+                     **config: Any) -> T:
+    """Start the SITL on a free loopback port, run ``fly(config)`` against it, stop it. Blocking.
+
+    ``config`` holds further :class:`RuntimeConfig` fields (progress, signing, ...).
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_udp_port()
+    runtime = RuntimeConfig(connect=(f"udpout:127.0.0.1:{port}",), out_dir=out, time_scale=speedup, **config)
+    with sitl_process(mission_path, port, speedup=speedup, autopilot=autopilot, extra=sitl_args,
+                      log=out / "sitl.log") as proc:
+        result = asyncio.run(fly(runtime))
+        if proc.poll() is not None and proc.returncode not in (0, -signal.SIGINT):
+            raise UavdcError(f"the SITL exited with code {proc.returncode} (see {out / 'sitl.log'})")
+    return result
+
+
 def simulate(mission_path: Path, mission: Mission, out: Path, *, speedup: float, autopilot: str,
              progress: TextIO | None, sitl_args: list[str] | None = None,
              planner_in_process: bool = False,
@@ -92,16 +113,9 @@ def simulate(mission_path: Path, mission: Mission, out: Path, *, speedup: float,
     """
     from companion.link.signing import signing_from_key_file
 
-    out.mkdir(parents=True, exist_ok=True)
-    port = free_udp_port()
     signing = signing_from_key_file(signing_key_file)
     if signing_key_file is not None:
         sitl_args = [*(sitl_args or []), "--signing-key-file", str(signing_key_file)]
-    config = RuntimeConfig(connect=(f"udpout:127.0.0.1:{port}",), out_dir=out, time_scale=speedup,
-                           progress=progress, planner_in_process=planner_in_process, signing=signing)
-    with sitl_process(mission_path, port, speedup=speedup, autopilot=autopilot, extra=sitl_args,
-                      log=out / "sitl.log") as proc:
-        result = asyncio.run(fly_and_record(mission, config))
-        if proc.poll() is not None and proc.returncode not in (0, -signal.SIGINT):
-            raise UavdcError(f"the SITL exited with code {proc.returncode} (see {out / 'sitl.log'})")
-    return result
+    return run_against_sitl(mission_path, out, lambda config: fly_and_record(mission, config), speedup=speedup,
+                            autopilot=autopilot, sitl_args=sitl_args, progress=progress,
+                            planner_in_process=planner_in_process, signing=signing)

@@ -32,7 +32,6 @@ import contextlib
 import enum
 import logging
 import re
-import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -47,7 +46,7 @@ from companion.ground.settings import MqttSettings
 from companion.mission import Mission
 from companion.runtime.app import Companion, FlightOutcome, RuntimeConfig
 from companion.runtime.phases import Event, Phase, TransitionError
-from companion.runtime.simulate import free_udp_port, sitl_process, write_summary
+from companion.runtime.simulate import run_against_sitl, write_summary
 
 __all__ = ["EventSink", "FlightRecord", "Supervisor", "SupervisorState", "ground_link_for", "serve_ground",
            "simulate_with_ground"]
@@ -373,12 +372,9 @@ async def serve_ground(config: RuntimeConfig, settings: MqttSettings, *, mission
 def simulate_with_ground(mission_path: Path, mission: Mission, out: Path, settings: MqttSettings, *,
                          speedup: float, autopilot: str, progress: TextIO | None) -> FlightRecord:
     """``companion simulate --mqtt``: :func:`companion.runtime.simulate.simulate` plus the ground link."""
-    out.mkdir(parents=True, exist_ok=True)
-    port = free_udp_port()
-    config = RuntimeConfig(connect=(f"udpout:127.0.0.1:{port}",), out_dir=out, time_scale=speedup,
-                           progress=progress)
-    with sitl_process(mission_path, port, speedup=speedup, autopilot=autopilot, log=out / "sitl.log") as proc:
-        (record,) = asyncio.run(serve_ground(config, settings, mission=mission))
-        if proc.poll() is not None and proc.returncode not in (0, -signal.SIGINT):
-            raise UavdcError(f"the SITL exited with code {proc.returncode} (see {out / 'sitl.log'})")
-    return record
+
+    async def fly(config: RuntimeConfig) -> FlightRecord:
+        (record,) = await serve_ground(config, settings, mission=mission)
+        return record
+
+    return run_against_sitl(mission_path, out, fly, speedup=speedup, autopilot=autopilot, progress=progress)
