@@ -79,11 +79,24 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_planner_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--planner", choices=["cfc", "astar", "dwa"], default=None,
+                        help="cfc (the paper's corridors + SCA), astar (A*-initialised SCA) or dwa "
+                             "(dynamic window); default: the mission's planner.initializer")
+
+
+def _with_planner(mission: Any, planner: str | None) -> Any:
+    """The mission flown with ``--planner`` (the one place it overrides ``planner.initializer``)."""
+    if planner is None:
+        return mission
+    return mission.model_copy(update={"planner": mission.planner.model_copy(update={"initializer": planner})})
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from companion.mission import load_mission
     from companion.runtime.simulate import simulate
 
-    mission = load_mission(args.mission)
+    mission = _with_planner(load_mission(args.mission), args.planner)
     if args.speedup <= 0:
         raise UsageError("--speedup must be > 0")
     out = Path(args.out)
@@ -118,7 +131,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     if args.mission is None and args.mqtt is None:
         raise UsageError("give --mission, or --mqtt to receive missions from the ground")
-    mission = load_mission(args.mission) if args.mission is not None else None
+    mission = _with_planner(load_mission(args.mission), args.planner) if args.mission is not None else None
     from companion.link.url import parse_link_url
 
     for url in args.connect:
@@ -237,6 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4")
     sm.add_argument("--no-report", action="store_true", help="skip the HTML report")
     sm.add_argument("--quiet", action="store_true", help="no progress line")
+    _add_planner_argument(sm)
     add_mqtt_options(sm, required=False, vehicle_help="vehicle id on the ground link (default: 1)")
     add_signing_argument(sm)
     sm.set_defaults(handler=_cmd_simulate)
@@ -251,6 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--time-scale", type=float, default=1.0, metavar="K",
                     help="the autopilot is a simulator running K x real time (default 1: a real vehicle)")
     rn.add_argument("--quiet", action="store_true")
+    _add_planner_argument(rn)
     add_mqtt_options(rn, required=False)
     add_signing_argument(rn)
     rn.set_defaults(handler=_cmd_run)

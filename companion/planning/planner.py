@@ -712,10 +712,12 @@ def plan_mission(
     time (see :func:`_compress`); without it N is the initial path's.
     Infeasibility is reported in the result (``feasible=False``, ``reasons``).
     """
-    if initializer == "astar":
-        raise PlanningError("astar initializer not available yet")
-    if initializer != "cfc":
-        raise PlanningError(f"initializer '{initializer}' is not a global planner (use cfc)")
+    if initializer == "astar" and builder is None:
+        from companion.planning.baselines.astar import build_astar_initial_path
+
+        builder = build_astar_initial_path
+    elif initializer != "cfc":
+        raise PlanningError(f"initializer '{initializer}' is not a global planner (use cfc or astar)")
     if solver not in ("fast", "reference"):
         raise PlanningError(f"unknown solver '{solver}' (fast or reference)")
     ctx = context_for(mission, jammers, t0_s=t0_s, initializer=initializer)

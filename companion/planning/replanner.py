@@ -60,8 +60,10 @@ class Replanner:
         warm_max_iters: int = WARM_MAX_ITERS,
         horizon_slots: int | None = HORIZON_SLOTS,
         clock: Callable[[], float] = time.perf_counter,
+        initializer: str = "cfc",
     ) -> None:
         self.mission = mission
+        self.initializer = initializer  # label in the plan's stats: which initial path ``builder`` makes
         self.channel = channel or Channel.from_mission(mission)
         self.builder = builder
         self.cache = SolverCache(backend)
@@ -100,7 +102,7 @@ class Replanner:
         t0 = self.clock()
         self.replans += 1
         bits = np.maximum(np.asarray(bits_remaining, dtype=float).reshape(-1), 0.0)
-        ctx = context_for(self.mission, jammers, channel=self.channel)
+        ctx = context_for(self.mission, jammers, channel=self.channel, initializer=self.initializer)
         warm = self._warm(state)
         trace: list[str] = []
         try:
@@ -145,6 +147,10 @@ class Replanner:
             corridors=(),
             min_clearance_m=math.nan,
             stats=SolveStats(
-                ms=(self.clock() - t0) * 1e3, iterations=0, status="failed", objective=math.nan, initializer="cfc"
+                ms=(self.clock() - t0) * 1e3,
+                iterations=0,
+                status="failed",
+                objective=math.nan,
+                initializer=self.initializer,
             ),
         )

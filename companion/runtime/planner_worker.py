@@ -32,9 +32,10 @@ _replanner: Any = None
 
 def _init_worker(mission_json: str) -> None:
     global _replanner
-    from companion.planning.replanner import Replanner
+    from companion.planning.factory import make_replanner
 
-    _replanner = Replanner(parse_mission_bytes(mission_json))
+    # The mission's planner.initializer picks cfc (the paper's), astar or dwa.
+    _replanner = make_replanner(parse_mission_bytes(mission_json))
 
 
 def _replan_in_worker(

@@ -1,0 +1,1 @@
+"""The paper's baselines (Section 4): A*-initialised SCA and the dynamic window approach."""
