@@ -68,6 +68,11 @@ class TrackerConfig:
     * ``use_power`` / ``power_sigma_db`` -- fuse ``power_dbm`` through the path loss of
       (6)-(7) with the mission's jammer power, μ0 and α; 1-sigma of fading plus
       unmodelled antenna gains. 3 dB is generous for Rician K = 10 dB fading.
+      With ``adapt_power_noise`` it is only the starting value: the tracker learns the
+      payload's actual power noise from the innovations (forgetting factor
+      ``power_noise_forgetting`` ≈ 1 / samples remembered), kept within
+      [``power_sigma_min_db``, ``power_sigma_max_db``]; the floor keeps a payload that
+      looks perfect from making the filter over-confident.
 
     Output:
 
@@ -107,6 +112,10 @@ class TrackerConfig:
     use_elevation: bool = True
     use_power: bool = True
     power_sigma_db: float = 3.0
+    adapt_power_noise: bool = True
+    power_sigma_min_db: float = 0.5
+    power_sigma_max_db: float = 10.0
+    power_noise_forgetting: float = 0.02
 
     radius_sigma: float = 3.0
     radius_min_m: float = 1.0
@@ -118,6 +127,7 @@ class TrackerConfig:
             "prior_sigma_m", "max_range_m", "min_range_m", "tri_min_interval_s", "tri_window_s",
             "tri_min_angle_deg", "tri_max_sigma_m", "tri_max_rel_sigma", "gate_nis", "reacquire_inflation",
             "max_predict_s", "stddev_min_deg", "stddev_max_deg", "bearing_abs_max_deg", "power_sigma_db",
+            "power_sigma_min_db", "power_sigma_max_db", "power_noise_forgetting",
             "radius_sigma", "radius_min_m", "radius_max_m",
         )  # fmt: skip
         for name in positive:
@@ -133,6 +143,8 @@ class TrackerConfig:
             raise ValueError("TrackerConfig: minimum above maximum")
         if self.min_interval_s < 0 or self.tri_attempt_interval_s < 0:
             raise ValueError("TrackerConfig: intervals must be >= 0")
+        if self.power_sigma_min_db > self.power_sigma_max_db or self.power_noise_forgetting > 1:
+            raise ValueError("TrackerConfig: power noise bounds inverted or forgetting factor above 1")
         if not 0 < self.static_prob < 1:
             raise ValueError("TrackerConfig.static_prob must be in (0, 1)")
         if not 0 < self.tri_min_inlier_fraction <= 1:

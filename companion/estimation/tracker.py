@@ -115,6 +115,7 @@ class TrackInfo:
     origin: str  # "prior", "triangulation" or "none" (UNKNOWN)
     static_probability: float  # weight of the static hypothesis (NaN while UNKNOWN)
     last_bearing_s: float | None  # time of the last bearing that passed the time checks
+    power_sigma_db: float = math.nan  # the power noise learnt so far (NaN: no power fused yet)
 
 
 def _as_float(value: Any, default: float | None = math.nan) -> Any:
@@ -138,6 +139,7 @@ class _Track:
         "last_attempt_t",
         "last_kept_t",
         "last_t",
+        "power_var_db2",
         "prior",
         "ring_b",
         "ring_len",
@@ -160,6 +162,7 @@ class _Track:
         self.time_streak_last = math.nan
         self.gate_streak = 0
         self.triangulated = False  # the filter started from a triangulation (not a mission prior)
+        self.power_var_db2 = math.nan  # learnt variance of the power measurement (see _power_sigma_db)
         self.ring_o = np.zeros((buffer_len, 2))
         self.ring_b = np.zeros(buffer_len)
         self.ring_s = np.zeros(buffer_len)
@@ -366,7 +369,8 @@ class JammerTracker:
                                 *gates)  # fmt: skip
                 c["elevation_fused" if el == "accepted" else "elevation_gated"] += 1
             if not math.isnan(power_dbm):
-                h_j, ref, alpha, s_db = track.height_m, self._ref_dbm[track.index], self._alpha, cfg.power_sigma_db
+                h_j, ref, alpha = track.height_m, self._ref_dbm[track.index], self._alpha
+                s_db = self._power_sigma_db(ekf, track, power_dbm, xyh)
                 pw = ekf.update(lambda x: power_innovation(x, power_dbm, s_db, xyh, h_j, ref, alpha, r_min),
                                 *gates)  # fmt: skip
                 c["power_fused" if pw == "accepted" else "power_gated"] += 1
@@ -395,6 +399,31 @@ class JammerTracker:
             track.gate_streak = 0
             c["reacquired"] += 1
         return False
+
+    def _power_sigma_db(self, ekf: MultiModelFilter, track: _Track, power_dbm: float, xyh: FloatArray) -> float:
+        """The power measurement's 1-sigma, learnt from the innovations (Sage-Husa, Mehra 1970).
+
+        ``power_sigma_db`` is only the starting guess: payloads differ (averaging window,
+        antenna pattern, fading), and a guess that is too large throws away most of the
+        range information. Each innovation gives a sample ν² - H P H^T of the noise
+        variance; an exponential average (``power_noise_forgetting``) of the samples,
+        clipped to [``power_sigma_min_db``, ``power_sigma_max_db``], is the variance used.
+        """
+        cfg = self.config
+        if not cfg.adapt_power_noise:
+            return cfg.power_sigma_db
+        if math.isnan(track.power_var_db2):
+            track.power_var_db2 = cfg.power_sigma_db**2
+        x, p = ekf.combined()
+        inn = power_innovation(x, power_dbm, cfg.power_sigma_db, xyh, track.height_m, self._ref_dbm[track.index],
+                               self._alpha, cfg.min_range_m)  # fmt: skip
+        if inn is not None:
+            hph = inn.hx * inn.hx * p[0, 0] + 2.0 * inn.hx * inn.hy * p[0, 1] + inn.hy * inn.hy * p[1, 1]
+            lo, hi = cfg.power_sigma_min_db**2, cfg.power_sigma_max_db**2
+            sample = min(max(inn.nu * inn.nu - float(hph), 0.0), hi)
+            d = cfg.power_noise_forgetting
+            track.power_var_db2 = min(max((1.0 - d) * track.power_var_db2 + d * sample, lo), hi)
+        return math.sqrt(track.power_var_db2)
 
     def _buffer(self, track: _Track, t: float, bearing_rad: float, sigma_rad: float, vehicle_xy: FloatArray) -> bool:
         cfg = self.config
@@ -449,7 +478,8 @@ class JammerTracker:
         if ekf is None:
             return TrackInfo(index, TrackStatus.UNKNOWN, "none", math.nan, track.last_t)
         origin = "triangulation" if track.triangulated else "prior"
-        return TrackInfo(index, TrackStatus.TRACKING, origin, float(ekf.mu[0]), track.last_t)
+        return TrackInfo(index, TrackStatus.TRACKING, origin, float(ekf.mu[0]), track.last_t,
+                         math.sqrt(track.power_var_db2))  # fmt: skip
 
     def estimate(self, index: int, t_s: float, *, horizon_s: float = 0.0) -> JammerEstimate:
         """Jammer ``index`` predicted to ``t_s`` (never retrodicted: an older ``t_s`` gives the latest state).

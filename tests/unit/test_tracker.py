@@ -81,6 +81,7 @@ def _fly(
     noise_deg: float = 2.0,
     outlier_fraction: float = 0.0,
     power: bool = False,
+    power_fading: bool = True,
     elevation: bool = False,
     path: Callable[[float], FloatArray] | None = None,
     tracker: JammerTracker | None = None,
@@ -114,6 +115,8 @@ def _fly(
             if power:
                 d = math.sqrt((tru[j, 0] - v[0]) ** 2 + (tru[j, 1] - v[1]) ** 2 + (jam.height_m - v[2]) ** 2)
                 h = math.sqrt(kf / (kf + 1.0)) + math.sqrt(0.5 / (kf + 1.0)) * complex(*rng.standard_normal(2))
+                if not power_fading:
+                    h = 1.0
                 gain = m.radio.mu0 * abs(h) ** 2 / d**m.radio.path_loss_exponent
                 pw = 10.0 * math.log10(jam.tx_power_mw * gain)
             el = math.nan
@@ -614,3 +617,36 @@ def test_a_vehicle_on_top_of_the_estimate_is_degenerate_not_fatal() -> None:
     assert trk.counters.degenerate == 1
     assert trk.update_bearing(2.0, 0, 90.0, 0.0, (prior[0] - 50.0, prior[1] - 50.0, 30.0)) in (True, False)
     assert trk.counters.bad_stddev == 0  # a reported sigma of 0 is raised to the floor, not refused
+
+
+# -- learnt power noise -----------------------------------------------------------
+
+
+def test_the_power_noise_is_learnt_from_rician_fading() -> None:
+    """The tracker's power 1-sigma converges to the fading's actual spread, whatever it started from."""
+    m = _mission("paper-static-jamming")
+    kf = 10.0 ** (m.radio.rician_k_db / 10.0)
+    rng = np.random.default_rng(5)
+    h = math.sqrt(kf / (kf + 1.0)) + math.sqrt(0.5 / (kf + 1.0)) * (rng.standard_normal(20000)
+                                                                    + 1j * rng.standard_normal(20000))
+    spread_db = float(np.std(10.0 * np.log10(np.abs(h) ** 2)))
+    for start_db in (0.5, 8.0):
+        trk = JammerTracker(m, config=TrackerConfig(power_sigma_db=start_db))
+        _fly(m, seed=3, duration_s=120.0, power=True, tracker=trk)
+        for j in range(len(m.jammers)):
+            learnt = trk.info(j).power_sigma_db
+            assert 0.6 * spread_db <= learnt <= 1.6 * spread_db, (start_db, j, learnt, spread_db)
+
+
+def test_a_precise_power_sensor_is_trusted_and_shrinks_the_range_error() -> None:
+    """Noise-free power: the learnt sigma falls to the floor, the circling jammer's error drops, and the
+    estimate's radius still contains the truth."""
+    m = _mission("paper-dynamic-jamming")
+    fixed = _fly(m, seed=2, duration_s=90.0, power=True, power_fading=False,
+                 tracker=JammerTracker(m, config=TrackerConfig(adapt_power_noise=False)))
+    learnt = _fly(m, seed=2, duration_s=90.0, power=True, power_fading=False)
+    floor = TrackerConfig().power_sigma_min_db
+    assert all(learnt.tracker.info(j).power_sigma_db == pytest.approx(floor) for j in range(len(m.jammers)))
+    last = slice(-30, None)
+    assert float(np.median(learnt.errors[last])) < 0.7 * float(np.median(fixed.errors[last]))
+    assert float(np.mean(learnt.inside[last])) >= 0.9
