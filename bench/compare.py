@@ -1,0 +1,192 @@
+"""The paper's comparison, closed-loop: ``python -m bench.compare [--seeds N] [--speedup K] [--resume]``.
+
+Flies the three environments (missions/paper-no-jamming, -static-jamming, -dynamic-jamming) with
+each planner (cfc, astar, dwa) and the data sweep (missions/paper-data-0, -100k, -500k, -1m) with
+CFC, ``--seeds`` seeds each (seed s: other fading, bearing noise and jammer phases, see
+:mod:`bench.seeding`; seed 0 is the file as it is). Every flight is a full SITL + companion run
+(:func:`bench.flight.fly`); its row is appended to ``bench/results/raw/compare.jsonl`` as it ends,
+so ``--resume`` continues an interrupted run and ``--report-only`` rebuilds the tables from it.
+
+Writes ``bench/results/compare.json`` (cells with mean ± std, the paper's claims with verdicts,
+every flight), ``bench/results/compare.md`` (the same as markdown tables) and overlay figures of
+seed 0 (``companion review --compare``) under ``bench/results/figures/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from bench.claims import DATA_MISSIONS, ENVIRONMENTS, Claim, check_claims
+from bench.flight import fly, with_overrides
+from bench.runlog import Job, RunLog, run_jobs
+from bench.seeding import seeded
+from bench.stats import CellStats, aggregate, flight_metrics, markdown_table
+from companion.errors import UavdcError
+from companion.mission import load_mission
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "bench" / "results"
+PLANNERS = ("cfc", "astar", "dwa")
+DEFAULT_SPEEDUP = 5.0
+
+
+def cells_plan(planners: Sequence[str]) -> list[tuple[str, str]]:
+    """(mission name, planner) of every cell: environments × planners, then the data sweep with CFC."""
+    cells = [(m, p) for m in ENVIRONMENTS.values() for p in planners]
+    if "cfc" in planners:
+        cells += [(m, "cfc") for m in DATA_MISSIONS]
+    return cells
+
+
+def make_jobs(planners: Sequence[str], seeds: int, records: Path) -> list[Job]:
+    jobs: list[Job] = []
+    for name, planner in cells_plan(planners):
+        base = load_mission(ROOT / "missions" / f"{name}.json")
+        for seed in range(seeds):
+            mission = with_overrides(seeded(base, seed), planner=planner)
+            jobs.append(Job(key=f"{name}/{planner}/s{seed}", mission=mission,
+                            out=records / name / planner / f"s{seed}",
+                            meta={"mission": name, "planner": planner, "seed": seed}))
+    return jobs
+
+
+def _fly_one(speedup: float) -> Any:
+    def run(job: Job) -> dict[str, Any]:
+        rec = fly(job.mission, job.out, speedup=speedup)
+        return {"summary": rec.summary, "error": rec.error, "wall_s": rec.wall_s, "out": str(rec.out),
+                "speedup": speedup}
+
+    return run
+
+
+def describe(row: Mapping[str, Any]) -> str:
+    s = row.get("summary")
+    if s is None:
+        return f"NO SUMMARY ({row.get('error')})"
+    t = s.get("mission_time_s")
+    state = "completed" if s.get("completed") else f"NOT completed ({s.get('outcome')})"
+    return f"{state}, mission time {t:.1f} s" if isinstance(t, int | float) else state
+
+
+def build_cells(rows: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str], CellStats]:
+    by_cell: dict[tuple[str, str], list[Mapping[str, Any] | None]] = {}
+    for r in rows:
+        meta = r.get("meta") or {}
+        by_cell.setdefault((str(meta.get("mission")), str(meta.get("planner"))), []).append(r.get("summary"))
+    return {k: aggregate(v) for k, v in by_cell.items()}
+
+
+def claims_markdown(claims: Sequence[Claim]) -> str:
+    lines = ["| claim | verdict | measured |", "|---|---|---|"]
+    lines += [f"| {c.statement} | **{c.verdict}** | {c.detail} |" for c in claims]
+    return "\n".join(lines) + "\n"
+
+
+def failures_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
+    lines = []
+    for r in sorted(rows, key=lambda r: str(r.get("key"))):
+        s = r.get("summary")
+        if s is not None and s.get("completed"):
+            continue
+        why = r.get("error") if s is None else f"{s.get('outcome')} (final phase {s.get('final_phase')})"
+        lines.append(f"- `{r.get('key')}`: {why}; record `{r.get('out')}`")
+    return ("\n".join(lines) + "\n") if lines else "none\n"
+
+
+def overlay_figures(rows: Sequence[Mapping[str, Any]], figures: Path) -> list[str]:
+    """``companion review --compare`` of seed 0: planners per environment, data volumes for CFC."""
+    out_of = {(r["meta"]["mission"], r["meta"]["planner"], r["meta"]["seed"]): Path(r["out"])
+              for r in rows if r.get("summary") is not None and r.get("out")}
+    groups: dict[str, list[Path]] = {}
+    for env, name in ENVIRONMENTS.items():
+        groups[f"{env}-jamming"] = [out_of[(name, p, 0)] for p in PLANNERS if (name, p, 0) in out_of]
+    groups["data-sweep"] = [out_of[(m, "cfc", 0)] for m in DATA_MISSIONS if (m, "cfc", 0) in out_of]
+    notes = []
+    from companion.review.report import review
+
+    for label, paths in groups.items():
+        if len(paths) < 2:
+            notes.append(f"{label}: fewer than two records, no overlay")
+            continue
+        try:
+            review(paths[0], figures / label, compare=paths[1:])
+        except UavdcError as exc:
+            notes.append(f"{label}: {exc}")
+    return notes
+
+
+def report(rows: Sequence[Mapping[str, Any]], *, config: Mapping[str, Any], out: Path,
+           figures: Path | None) -> tuple[str, list[Claim]]:
+    cells = build_cells(rows)
+    order = [c for c in cells_plan(PLANNERS) if c in cells]
+    env_rows = [(m, p, cells[(m, p)]) for m, p in order if m in ENVIRONMENTS.values()]
+    data_rows = [(m, p, cells[(m, p)]) for m, p in order if m in DATA_MISSIONS]
+    claims = check_claims(cells)
+    fig_notes = overlay_figures(rows, figures) if figures is not None else []
+    md = [f"# Closed-loop comparison ({config['seeds']} seeds per cell, speedup {config['speedup']:g})\n",
+          "Mean ± std over seeds; time, bits and energy over completed flights only; clearance and replan "
+          "time over every flight with a summary.\n",
+          "## Environments × planners\n", markdown_table(env_rows),
+          "\n## Data volume (CFC, dynamic jamming)\n", markdown_table(data_rows),
+          "\n## The paper's claims\n", claims_markdown(claims),
+          "\n## Flights that did not complete\n", failures_markdown(rows)]
+    text = "\n".join(md)
+    doc = {
+        "config": dict(config),
+        "cells": [{"mission": m, "planner": p, **cells[(m, p)].as_dict()} for m, p in order],
+        "claims": [c.as_dict() for c in claims],
+        "flights": [{"key": r["key"], **r.get("meta", {}), "wall_s": r.get("wall_s"), "error": r.get("error"),
+                     "out": r.get("out"),
+                     "outcome": (r.get("summary") or {}).get("outcome"),
+                     "final_phase": (r.get("summary") or {}).get("final_phase"),
+                     "metrics": flight_metrics(r.get("summary"))} for r in sorted(rows, key=lambda r: r["key"])],
+        "figure_notes": fig_notes,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "compare.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    (out / "compare.md").write_text(text)
+    return text, claims
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.compare", description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5, help="seeds per cell (default 5)")
+    ap.add_argument("--speedup", type=float, default=DEFAULT_SPEEDUP, help="simulation speed-up (default 5)")
+    ap.add_argument("--planners", default=",".join(PLANNERS), help="comma-separated subset of cfc,astar,dwa")
+    ap.add_argument("--out", type=Path, default=RESULTS, help="results directory (default bench/results)")
+    ap.add_argument("--records", type=Path, default=None, help="flight records (default OUT/records/compare)")
+    ap.add_argument("--resume", action="store_true", help="keep the raw log; fly only flights not yet in it")
+    ap.add_argument("--report-only", action="store_true", help="no flights: tables from the raw log")
+    ap.add_argument("--no-figures", action="store_true", help="skip the overlay figures")
+    args = ap.parse_args(argv)
+    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+    if any(p not in PLANNERS for p in planners) or not planners or args.seeds < 1:
+        ap.error("--planners takes cfc, astar, dwa; --seeds must be >= 1")
+    records = args.records or args.out / "records" / "compare"
+    log = RunLog(args.out / "raw" / "compare.jsonl")
+    t0 = time.perf_counter()
+    if args.report_only:
+        rows = log.rows()
+    else:
+        jobs = make_jobs(planners, args.seeds, records)
+        rows = run_jobs(jobs, log, _fly_one(args.speedup), resume=args.resume, describe=describe)
+    config = {"seeds": args.seeds, "speedup": args.speedup, "planners": planners,
+              "command": "python -m bench.compare " + " ".join(sys.argv[1:] if argv is None else argv),
+              "machine": platform.platform(), "wall_s": round(time.perf_counter() - t0, 1)}
+    text, claims = report(rows, config=config, out=args.out, figures=None if args.no_figures else
+                          args.out / "figures")
+    print(text)
+    for c in claims:
+        print(f"[{c.verdict}] {c.statement} {c.detail}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,159 @@
+"""Benchmark aggregation, claims, failure judging and the resumable run log, on synthetic summaries."""
+
+from __future__ import annotations
+
+import json
+import statistics
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from bench.claims import DATA_MISSIONS, ENVIRONMENTS, check_claims
+from bench.judge import group_failures, judge
+from bench.runlog import Job, RunLog, run_jobs
+from bench.stats import CellStats, aggregate, flight_metrics, markdown_table, mean_std
+from companion.mission import load_mission
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def summary(*, completed: bool = True, t: float = 50.0, accel: float = 100.0, clearance: float = 3.0,
+            bits: tuple[int, int] = (200_000, 200_000), solve: float = 10.0, servable: bool = True,
+            outcome: str = "mission complete") -> dict[str, Any]:
+    return {"completed": completed, "mission_time_s": t, "min_clearance_m": clearance,
+            "energy": {"paper_effort": 10 * accel, "accel_integral": accel, "propulsion_j": 1000 * accel},
+            "sensors": [{"id": "sn1", "servable": servable, "reason": None if servable else "jammer on it",
+                         "bits_required": bits[1], "bits_collected": bits[0]}],
+            "solve_ms": {"p50": solve, "p95": 2 * solve, "max": 3 * solve},
+            "outcome": outcome, "final_phase": "DONE" if completed else "HOLD",
+            "events": [{"t_s": 1.0, "kind": "guard", "text": "setpoint refused"}], "warnings": []}
+
+
+def test_mean_std_matches_statistics_and_skips_missing() -> None:
+    xs = [1.0, 2.5, 4.0, 8.0]
+    v = mean_std([*xs, None, float("nan")])
+    assert v is not None
+    assert v.mean == pytest.approx(statistics.mean(xs))
+    assert v.std == pytest.approx(statistics.stdev(xs))
+    assert v.n == 4
+    one = mean_std([3.0])
+    assert one is not None and one.std == 0.0
+    assert mean_std([None]) is None
+
+
+def test_flight_metrics_units() -> None:
+    m = flight_metrics(summary(bits=(150_000, 200_000), accel=80.0))
+    assert m["bits_collected"] == pytest.approx(150.0)
+    assert m["propulsion_kj"] == pytest.approx(80.0)
+    assert m["replan_ms"] == pytest.approx(10.0)
+    assert all(v is None for v in flight_metrics(None).values())
+
+
+def test_aggregate_time_over_completed_clearance_over_all() -> None:
+    cell = aggregate([summary(t=40.0, clearance=2.0), summary(t=60.0, clearance=4.0),
+                      summary(completed=False, t=5.0, clearance=-1.0), None])
+    assert cell.flights == 4 and cell.completed == 2
+    assert cell.mean("mission_time_s") == pytest.approx(50.0)
+    assert cell.mean("min_clearance_m") == pytest.approx(statistics.mean([2.0, 4.0, -1.0]))
+    table = markdown_table([("m", "cfc", cell)])
+    assert "| m | cfc | 2/4 | 50.0 ± 14.1 |" in table
+
+
+def _cells(times: dict[str, float], energy: dict[str, float], env_energy: dict[str, dict[str, float]],
+           data: list[tuple[float, float]]) -> dict[tuple[str, str], CellStats]:
+    cells: dict[tuple[str, str], CellStats] = {}
+    for p, t in times.items():
+        cells[(ENVIRONMENTS["no"], p)] = aggregate([summary(t=t, accel=energy[p])] * 2)
+    for env in ("static", "dynamic"):
+        for p, e in env_energy[env].items():
+            cells[(ENVIRONMENTS[env], p)] = aggregate([summary(accel=e)])
+    for name, (t, e) in zip(DATA_MISSIONS, data, strict=True):
+        cells[(name, "cfc")] = aggregate([summary(t=t, accel=e)])
+    return cells
+
+
+def test_claims_hold_when_the_numbers_say_so() -> None:
+    cells = _cells({"cfc": 25.0, "astar": 26.0, "dwa": 30.0}, {"cfc": 10.0, "astar": 9.0, "dwa": 20.0},
+                   {"static": {"cfc": 10.0, "astar": 11.0, "dwa": 30.0},
+                    "dynamic": {"cfc": 12.0, "astar": 12.5, "dwa": 40.0}},
+                   [(40.0, 60.0), (50.0, 70.0), (80.0, 90.0), (120.0, 95.0)])
+    verdicts = {c.key: c.verdict for c in check_claims(cells)}
+    assert set(verdicts.values()) == {"holds"}, verdicts
+    assert len(verdicts) == 9
+
+
+def test_claims_fail_and_say_where() -> None:
+    cells = _cells({"cfc": 25.0, "astar": 40.0, "dwa": 30.0}, {"cfc": 10.0, "astar": 9.0, "dwa": 5.0},
+                   {"static": {"cfc": 12.0, "astar": 11.0, "dwa": 30.0},
+                    "dynamic": {"cfc": 12.0, "astar": 12.5, "dwa": 10.0}},
+                   [(40.0, 60.0), (50.0, 55.0), (80.0, 90.0), (70.0, 95.0)])
+    claims = {c.key: c for c in check_claims(cells)}
+    assert claims["no_jamming_same_time"].verdict == "does not hold"
+    assert claims["no_jamming_dwa_slower"].verdict == "does not hold"
+    assert claims["static_jamming_cfc_energy_le_astar"].verdict == "does not hold"
+    assert claims["dynamic_jamming_cfc_energy_le_astar"].verdict == "holds"
+    assert claims["no_jamming_dwa_most_energy"].verdict == "does not hold"
+    assert claims["static_jamming_dwa_most_energy"].verdict == "holds"
+    assert claims["data_mission_time_s_grows"].verdict == "does not hold"
+    assert "paper-data-500k → paper-data-1m" in claims["data_mission_time_s_grows"].detail
+    assert claims["data_accel_integral_grows"].verdict == "does not hold"
+    assert claims["static_jamming_cfc_energy_le_astar"].numbers["paper-static-jamming/cfc"]["accel_integral"][
+        "mean"] == pytest.approx(12.0)
+
+
+def test_claims_without_cells_or_completions_are_not_measured() -> None:
+    cells = {(ENVIRONMENTS["no"], "cfc"): aggregate([summary()]),
+             (ENVIRONMENTS["no"], "astar"): aggregate([summary(completed=False)])}
+    verdicts = {c.key: c.verdict for c in check_claims(cells)}
+    assert set(verdicts.values()) == {"not measured"}
+
+
+def test_judge_success_and_each_failure_category() -> None:
+    ok = judge(summary(), None, {"sn1": True})
+    assert ok.success and ok.failures == ()
+    bad = judge(summary(completed=False, clearance=-2.5, bits=(50_000, 200_000), outcome="telemetry lost"), None,
+                {"sn1": True})
+    cats = [f.category for f in bad.failures]
+    assert cats == ["not completed: telemetry lost", "clearance violated", "data shortfall (servable SN)"]
+    assert bad.shortfall_bits == 150_000 and bad.clearance_violated
+    assert "setpoint refused" in bad.failures[0].detail
+    # Unservable by ground truth: reported unservable is a success, reported servable is not.
+    assert judge(summary(bits=(0, 200_000), servable=False), None, {"sn1": False}).success
+    wrong = judge(summary(bits=(0, 200_000)), None, {"sn1": False})
+    assert [f.category for f in wrong.failures] == ["unservable SN not reported unservable"]
+    # A servable SN given up as unservable is a shortfall, and says why.
+    gave_up = judge(summary(bits=(0, 200_000), servable=False), None, {"sn1": True})
+    assert "reported unservable: jammer on it" in gave_up.failures[0].detail
+    none = judge(None, "SitlError: port busy", {"sn1": True})
+    assert not none.success and none.failures[0].detail == "SitlError: port busy"
+
+
+def test_group_failures_counts_most_first() -> None:
+    a = judge(summary(clearance=-1.0), None, {"sn1": True})
+    b = judge(summary(clearance=-1.0, bits=(0, 1)), None, {"sn1": True})
+    groups = group_failures([("s1", a), ("s2", b)])
+    assert list(groups) == ["clearance violated", "data shortfall (servable SN)"]
+    assert [i["scenario"] for i in groups["clearance violated"]] == ["s1", "s2"]
+
+
+def test_runlog_resumes_and_ignores_a_torn_line(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "raw" / "x.jsonl")
+    mission = load_mission(ROOT / "missions" / "paper-no-jamming.json")
+    jobs = [Job(key=f"k{i}", mission=mission, out=tmp_path / f"k{i}", meta={"i": i}) for i in range(3)]
+    flown: list[str] = []
+
+    def fake(job: Job) -> dict[str, Any]:
+        flown.append(job.key)
+        return {"summary": {"completed": True}, "error": None, "wall_s": 0.0}
+
+    run_jobs(jobs[:2], log, fake, resume=False, progress=None)
+    with log.path.open("a") as fh:
+        fh.write('{"key": "k2", "summ')  # an interrupted write
+    rows = run_jobs(jobs, log, fake, resume=True, progress=None)
+    assert flown == ["k0", "k1", "k2"]
+    assert sorted(r["key"] for r in rows) == ["k0", "k1", "k2"]
+    assert next(r for r in rows if r["key"] == "k1")["meta"] == {"i": 1}
+    run_jobs(jobs[:1], log, fake, resume=False, progress=None)
+    assert [r["key"] for r in log.rows()] == ["k0"]
+    assert json.loads(log.path.read_text().splitlines()[0])["key"] == "k0"
