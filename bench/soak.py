@@ -1,0 +1,331 @@
+"""Fault soak: ``python -m bench.soak [--flights N] [--speedup K] [--resume]``.
+
+Flies N seeded closed-loop SITL flights, each with the faults of
+:func:`bench.faultplan.make_plan` (packet loss each way, latency, 2 s telemetry
+dropouts, a 20 m GPS glitch, a jammer crossing the path), and classifies every
+flight from its summary (and the end of its tlog) as
+
+* ``completed`` — landed at the goal (the mission's own end);
+* ``safe`` — ended in a documented safe state (HOLD, RTL, LAND, ABORT with the vehicle
+  landed, landing, returning or holding by itself), the state and the reason noted;
+* ``unsafe`` — anything else: no summary (crash), clearance < 0 (eq. 44), or the vehicle
+  still airborne in the companion's control mode with nobody commanding it.
+
+One JSON line per flight goes to ``bench/results/soak.jsonl`` as it lands (``--resume``
+skips the seeds already there), then the table to ``bench/results/soak.json`` and
+``soak.md``. Records of completed flights are deleted unless ``--keep-all``; every other
+record stays in ``--records`` with its ``mission.json``, so
+``companion simulate DIR/mission.json --out NEW --speedup K --autopilot A`` replays it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import re
+import shutil
+import sys
+import tempfile
+import time
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+from bench.faultplan import FaultPlan, apply_plan, make_plan
+
+__all__ = ["EndState", "Verdict", "classify", "end_state", "main", "render_markdown", "soak_table"]
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "bench" / "results"
+SAFE_PHASES = ("HOLD", "RTL", "LAND", "ABORT")
+# Modes in which the autopilot flies (or lands) by itself: safe for a vehicle nobody commands.
+AUTONOMOUS_SAFE_MODES = frozenset({"AUTO.LAND", "AUTO.RTL", "AUTO.LOITER", "LAND", "RTL", "LOITER", "BRAKE",
+                                   "POSHOLD"})
+_PHASE_EVENT = re.compile(r"^(\w+) -> (\w+)")
+MAV_LANDED_STATE_ON_GROUND = 1
+
+
+@dataclass(frozen=True, slots=True)
+class EndState:
+    """The vehicle at the end of the record (last autopilot HEARTBEAT / EXTENDED_SYS_STATE / position)."""
+
+    mode: str
+    ours: bool  # the companion's control mode (OFFBOARD / GUIDED)
+    armed: bool
+    on_ground: bool
+    h_m: float
+
+    @property
+    def airborne(self) -> bool:
+        return self.armed and not self.on_ground and self.h_m > 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    kind: str  # "completed" | "safe" | "unsafe"
+    state: str  # the final state: DONE, a safe phase (and the vehicle's mode), or what went wrong
+    reason: str
+
+
+def _phase_path(events: Iterable[dict[str, Any]]) -> list[str]:
+    out = []
+    for e in events:
+        if e.get("kind") == "phase":
+            m = _PHASE_EVENT.match(str(e.get("text", "")))
+            if m:
+                out.append(m.group(2))
+    return out
+
+
+def failsafe_counts(events: Sequence[dict[str, Any]]) -> dict[str, int]:
+    """How often the flight held, re-engaged, returned, or refused a setpoint (from the summary's events)."""
+    path = _phase_path(events)
+    return {
+        "hold": path.count("HOLD"),
+        "rtl": path.count("RTL"),
+        "reengage": sum(1 for e in events if e.get("kind") == "failsafe" and "re-engaging" in str(e.get("text"))),
+        "guard": sum(1 for e in events if e.get("kind") == "guard"),
+    }
+
+
+def classify(summary: dict[str, Any] | None, error: str | None, end: EndState | None) -> Verdict:
+    """completed / safe (which state) / unsafe (why), from one flight's summary and end state."""
+    if summary is None:
+        return Verdict("unsafe", "crashed", f"no summary: {error or 'unknown error'}")
+    clearance = summary.get("min_clearance_m")
+    if clearance is None or not isinstance(clearance, int | float) or math.isnan(clearance):
+        return Verdict("unsafe", "no track", "no flown track to measure clearance on")
+    if clearance < 0:
+        return Verdict("unsafe", "obstacle", f"clearance {clearance:.2f} m < 0 (eq. 44 violated)")
+    outcome = str(summary.get("outcome", ""))
+    if summary.get("completed"):
+        return Verdict("completed", "DONE", outcome)
+    final = str(summary.get("final_phase", ""))
+    path = _phase_path(summary.get("events") or [])
+    safe_seen = [p for p in path if p in SAFE_PHASES]
+    if final in SAFE_PHASES:
+        state = final
+    elif final == "DONE" and safe_seen:
+        state = f"{safe_seen[-1]} (landed)"
+    else:
+        return Verdict("unsafe", final or "unknown", f"not completed and not in a safe state: {outcome}")
+    if end is not None and end.airborne:
+        if end.ours or end.mode not in AUTONOMOUS_SAFE_MODES:
+            return Verdict("unsafe", f"{state}, airborne in {end.mode}",
+                           f"airborne at {end.h_m:.0f} m in {end.mode} with nobody commanding: {outcome}")
+        state = f"{state}, vehicle {end.mode} at {end.h_m:.0f} m"
+    elif end is not None:
+        state = f"{state}, on the ground"
+    return Verdict("safe", state, outcome)
+
+
+def end_state(out: Path) -> EndState | None:
+    """The vehicle's last reported state in ``out/flight.tlog`` (None if the log holds no autopilot heartbeat)."""
+    from companion.link.dialect import uavdc as mavlink
+    from companion.review.tlog_reader import read_tlog
+    from companion.runtime.autopilot import adapter_for
+
+    path = out / "flight.tlog"
+    if not path.exists():
+        return None
+    data = read_tlog(path, ["HEARTBEAT", "EXTENDED_SYS_STATE", "LOCAL_POSITION_NED"])
+    hb = data.get("HEARTBEAT")
+    if hb is None:
+        return None
+    hb = hb[(hb["_sys"] == 1) & (hb["_comp"] == 1)]
+    if len(hb) == 0:
+        return None
+    last = hb[-1]
+    msg = SimpleNamespace(autopilot=int(last["autopilot"]), base_mode=int(last["base_mode"]),
+                          custom_mode=int(last["custom_mode"]))
+    mode = adapter_for(msg, (1, 1)).decode_mode(msg)
+    ext = data.get("EXTENDED_SYS_STATE")
+    on_ground = ext is not None and int(ext[-1]["landed_state"]) == MAV_LANDED_STATE_ON_GROUND
+    lp = data.get("LOCAL_POSITION_NED")
+    h = -float(lp[-1]["z"]) if lp is not None else math.nan
+    return EndState(mode=mode.name, ours=mode.ours, armed=bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
+                    on_ground=on_ground, h_m=h)
+
+
+def _bits(summary: dict[str, Any]) -> str:
+    sensors = summary.get("sensors") or []
+    return ", ".join(f"{s.get('bits_collected', 0) / 1e3:.0f}/{s.get('bits_required', 0) / 1e3:.0f}" for s in sensors)
+
+
+def fly_one(plan: FaultPlan, records: Path, *, speedup: float) -> dict[str, Any]:
+    """Fly one plan; the JSON row of the soak table (never raises for a failed flight)."""
+    from bench.flight import fly
+
+    out = records / f"seed-{plan.seed:03d}"
+    if out.exists():
+        shutil.rmtree(out)
+    mission = apply_plan(plan)
+    rec = fly(mission, out, speedup=speedup, autopilot=plan.autopilot)
+    error = rec.error
+    sitl_log = out / "sitl.log"
+    if error is None and sitl_log.exists() and "Traceback" in sitl_log.read_text(errors="replace"):
+        error = "SITL raised (see sitl.log)"
+    end = None
+    try:
+        end = end_state(out)
+    except Exception as exc:  # a damaged record is itself a finding; keep the flight's row
+        error = error or f"end state unreadable: {type(exc).__name__}: {exc}"
+    summary = rec.summary if error is None or rec.summary is not None else None
+    verdict = classify(summary, error, end)
+    s = summary or {}
+    row: dict[str, Any] = {
+        "seed": plan.seed, "mission": plan.mission, "autopilot": plan.autopilot, "kinds": list(plan.kinds()),
+        "plan": plan.to_json(), "verdict": verdict.kind, "state": verdict.state, "reason": verdict.reason,
+        "completed": bool(s.get("completed")), "outcome": s.get("outcome"), "final_phase": s.get("final_phase"),
+        "min_clearance_m": s.get("min_clearance_m"), "mission_time_s": s.get("mission_time_s"),
+        "bits": _bits(s), "failsafes": failsafe_counts(s.get("events") or []),
+        "replans": s.get("replans_attempted"), "replans_failed": s.get("replans_failed"),
+        "end_state": asdict(end) if end is not None else None, "error": error,
+        "wall_s": round(rec.wall_s, 1), "record": str(out),
+        "replay": (f"companion simulate {out / 'mission.json'} --out REPLAY --speedup {speedup:g} "
+                   f"--autopilot {plan.autopilot}"),
+    }
+    return row
+
+
+def _read_rows(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line:
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue  # a line cut by an interrupted run; that seed is flown again
+    return rows
+
+
+def soak_table(rows: Sequence[dict[str, Any]], *, speedup: float) -> dict[str, Any]:
+    """The soak result document: totals, fault coverage and one row per flight (by seed)."""
+    rows = sorted(rows, key=lambda r: int(r["seed"]))
+    kinds: Counter[str] = Counter()
+    for r in rows:
+        kinds.update(r["kinds"])
+    clearances = [r["min_clearance_m"] for r in rows if isinstance(r.get("min_clearance_m"), int | float)]
+    return {
+        "benchmark": "fault soak", "speedup": speedup, "flights": len(rows),
+        "machine": {"cpu": _cpu(), "python": platform.python_version()},
+        "verdicts": dict(Counter(r["verdict"] for r in rows)),
+        "states": dict(Counter(r["state"].split(",")[0] for r in rows if r["verdict"] != "completed")),
+        "fault_kinds": dict(kinds),
+        "min_clearance_m": min(clearances) if clearances else None,
+        "wall_s_total": round(sum(float(r.get("wall_s") or 0.0) for r in rows), 1),
+        "rows": rows,
+    }
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _faults_cell(r: dict[str, Any]) -> str:
+    p = r["plan"]
+    parts = [f"loss {p['loss_up'] * 100:.0f}/{p['loss_down'] * 100:.0f} %",
+             f"lat {p['latency_ms']:.0f}±{p['latency_jitter_ms']:.0f} ms"]
+    if p["dropouts"]:
+        parts.append("drop " + " ".join(f"{d['start_s']:.0f}s {d['direction']}" for d in p["dropouts"]))
+    if p["gps_glitch"]:
+        parts.append(f"glitch {p['gps_glitch']['start_s']:.0f}s")
+    if p["jammer"]:
+        parts.append(f"cross {p['jammer']['jammer_id']} {p['jammer']['cross_t_s']:.0f}s")
+    if p["duplicate"]:
+        parts.append(f"dup {p['duplicate'] * 100:.0f} %")
+    return "; ".join(parts)
+
+
+def _num(x: Any, fmt: str) -> str:
+    return format(x, fmt) if isinstance(x, int | float) and math.isfinite(x) else "–"
+
+
+def render_markdown(doc: dict[str, Any]) -> str:
+    v = doc["verdicts"]
+    lines = [
+        f"Fault soak, `python -m bench.soak --flights {doc['flights']} --speedup {doc['speedup']:g}` "
+        f"({doc['flights']} seeded closed-loop SITL flights, {doc['machine']['cpu']}): "
+        f"**{v.get('completed', 0)} completed, {v.get('safe', 0)} in a safe state, {v.get('unsafe', 0)} unsafe**; "
+        f"smallest clearance {_num(doc['min_clearance_m'], '.1f')} m. Faults per flight: loss 10–30 % each way "
+        f"(up/down), latency 50–300 ms, 2 s dropouts, a 20 m GPS glitch, a jammer crossing the path "
+        f"(fault kinds: " + ", ".join(f"{k} {n}" for k, n in sorted(doc["fault_kinds"].items())) + ").",
+        "",
+        "| seed | mission | autopilot | faults | verdict | state | time [s] | kbit | clearance [m] "
+        "| hold / re-engage / RTL | wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in doc["rows"]:
+        f = r["failsafes"]
+        lines.append(
+            f"| {r['seed']} | {r['mission']} | {r['autopilot']} | {_faults_cell(r)} | {r['verdict']} | {r['state']} "
+            f"| {_num(r['mission_time_s'], '.0f')} | {r['bits'] or '–'} | {_num(r['min_clearance_m'], '.1f')} "
+            f"| {f['hold']} / {f['reengage']} / {f['rtl']} | {_num(r['wall_s'], '.0f')} |")
+    other = [r for r in doc["rows"] if r["verdict"] != "completed"]
+    if other:
+        lines += ["", "Flights that did not complete:", ""]
+        for r in other:
+            lines.append(f"- seed {r['seed']} ({r['mission']}, {r['autopilot']}): {r['verdict']}, {r['state']} — "
+                         f"{r['reason']}. Replay: `{r['replay']}`")
+    return "\n".join(lines) + "\n"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m bench.soak", description=__doc__.splitlines()[0])
+    p.add_argument("--flights", type=int, default=60, help="number of seeded flights (default %(default)s)")
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--speedup", type=float, default=5.0, help="SITL speedup (default %(default)s)")
+    p.add_argument("--resume", action="store_true", help="keep the flights already in the JSON lines file")
+    p.add_argument("--records", type=Path, default=Path(tempfile.gettempdir()) / "uavdc-soak",
+                   help="where flight records go (default %(default)s)")
+    p.add_argument("--keep-all", action="store_true", help="keep the records of completed flights too")
+    p.add_argument("--results", type=Path, default=RESULTS, help="results folder (default bench/results)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    args.results.mkdir(parents=True, exist_ok=True)
+    lines_path = args.results / "soak.jsonl"
+    rows = _read_rows(lines_path) if args.resume else []
+    if not args.resume and lines_path.exists():
+        lines_path.unlink()
+    done = {int(r["seed"]) for r in rows}
+    args.records.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    for seed in range(args.first_seed, args.first_seed + args.flights):
+        if seed in done:
+            continue
+        plan = make_plan(seed)
+        row = fly_one(plan, args.records, speedup=args.speedup)
+        rows.append(row)
+        with lines_path.open("a") as fh:
+            fh.write(json.dumps(row, allow_nan=False, default=str) + "\n")
+        print(f"seed {seed:3d} {plan.mission:<22} {plan.autopilot:<9} {row['verdict']:<9} {row['state']} "
+              f"({row['wall_s']:.0f} s wall) {row['reason'][:80]}", flush=True)
+        if row["verdict"] == "completed" and not args.keep_all:
+            shutil.rmtree(row["record"], ignore_errors=True)
+    doc = soak_table(rows, speedup=args.speedup)
+    doc["wall_s_this_run"] = round(time.perf_counter() - t0, 1)
+    (args.results / "soak.json").write_text(json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n")
+    (args.results / "soak.md").write_text(render_markdown(doc))
+    print(render_markdown(doc))
+    return 0 if doc["verdicts"].get("unsafe", 0) == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
