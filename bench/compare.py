@@ -25,6 +25,7 @@ from typing import Any
 
 from bench.claims import DATA_MISSIONS, ENVIRONMENTS, Claim, check_claims
 from bench.flight import fly, with_overrides
+from bench.judge import starvation_signs
 from bench.runlog import Job, RunLog, run_jobs
 from bench.seeding import seeded
 from bench.stats import CellStats, aggregate, flight_metrics, markdown_table
@@ -55,6 +56,12 @@ def make_jobs(planners: Sequence[str], seeds: int, records: Path) -> list[Job]:
                             out=records / name / planner / f"s{seed}",
                             meta={"mission": name, "planner": planner, "seed": seed}))
     return jobs
+
+
+def refly_starved(row: Mapping[str, Any]) -> bool:
+    """Fly again: starved or summary-less, and not flown again already."""
+    bad = row.get("summary") is None or bool(starvation_signs(row.get("summary")))
+    return bad and not row.get("previous")
 
 
 def _fly_one(speedup: float) -> Any:
@@ -96,8 +103,18 @@ def failures_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
         if s is not None and s.get("completed"):
             continue
         why = r.get("error") if s is None else f"{s.get('outcome')} (final phase {s.get('final_phase')})"
-        lines.append(f"- `{r.get('key')}`: {why}; record `{r.get('out')}`")
+        signs = starvation_signs(s)
+        more = f" [machine starvation: {'; '.join(signs[:2])}]" if signs else ""
+        lines.append(f"- `{r.get('key')}`: {why}{more}; record `{r.get('out')}`")
     return ("\n".join(lines) + "\n") if lines else "none\n"
+
+
+def starved_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
+    keys = sorted(str(r["key"]) for r in rows if starvation_signs(r.get("summary")))
+    if not keys:
+        return "none\n"
+    return (f"{len(keys)} flight(s) show telemetry/setpoint loss on loopback, i.e. the loaded machine was "
+            f"too slow (their numbers are in the tables): " + ", ".join(f"`{k}`" for k in keys) + "\n")
 
 
 def overlay_figures(rows: Sequence[Mapping[str, Any]], figures: Path) -> list[str]:
@@ -136,7 +153,8 @@ def report(rows: Sequence[Mapping[str, Any]], *, config: Mapping[str, Any], out:
           "## Environments × planners\n", markdown_table(env_rows),
           "\n## Data volume (CFC, dynamic jamming)\n", markdown_table(data_rows),
           "\n## The paper's claims\n", claims_markdown(claims),
-          "\n## Flights that did not complete\n", failures_markdown(rows)]
+          "\n## Flights that did not complete\n", failures_markdown(rows),
+          "\n## Flights with machine-starvation signs\n", starved_markdown(rows)]
     text = "\n".join(md)
     doc = {
         "config": dict(config),
@@ -146,6 +164,7 @@ def report(rows: Sequence[Mapping[str, Any]], *, config: Mapping[str, Any], out:
                      "out": r.get("out"),
                      "outcome": (r.get("summary") or {}).get("outcome"),
                      "final_phase": (r.get("summary") or {}).get("final_phase"),
+                     "starvation": starvation_signs(r.get("summary")),
                      "metrics": flight_metrics(r.get("summary"))} for r in sorted(rows, key=lambda r: r["key"])],
         "figure_notes": fig_notes,
     }
@@ -163,6 +182,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS, help="results directory (default bench/results)")
     ap.add_argument("--records", type=Path, default=None, help="flight records (default OUT/records/compare)")
     ap.add_argument("--resume", action="store_true", help="keep the raw log; fly only flights not yet in it")
+    ap.add_argument("--refly-starved", action="store_true",
+                    help="with --resume: fly again (once) flights that show machine starvation or have no summary")
     ap.add_argument("--report-only", action="store_true", help="no flights: tables from the raw log")
     ap.add_argument("--no-figures", action="store_true", help="skip the overlay figures")
     args = ap.parse_args(argv)
@@ -176,7 +197,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows = log.rows()
     else:
         jobs = make_jobs(planners, args.seeds, records)
-        rows = run_jobs(jobs, log, _fly_one(args.speedup), resume=args.resume, describe=describe)
+        rows = run_jobs(jobs, log, _fly_one(args.speedup), resume=args.resume, describe=describe,
+                        again=refly_starved if args.refly_starved else None)
     config = {"seeds": args.seeds, "speedup": args.speedup, "planners": planners,
               "command": "python -m bench.compare " + " ".join(sys.argv[1:] if argv is None else argv),
               "machine": platform.platform(), "wall_s": round(time.perf_counter() - t0, 1)}

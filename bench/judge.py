@@ -18,10 +18,13 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Failure", "Verdict", "group_failures", "judge"]
+__all__ = ["Failure", "Verdict", "group_failures", "judge", "starvation_signs"]
 
 # Event kinds worth quoting when a flight fails (phase changes are in final_phase already).
 TELLING_EVENTS = ("sensor", "guard", "failsafe", "link", "error", "pilot")
+# What a starved process looks like from the companion (on a loopback SITL no packet is really lost):
+# telemetry older than the hold threshold, or the autopilot's offboard-loss fallback.
+STARVATION_MARKERS = ("telemetry lost", "setpoints lost")
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,6 +51,14 @@ def _telling(summary: Mapping[str, Any], limit: int = 4) -> str:
     texts = [f"t={e.get('t_s')}: {e.get('text')}" for e in events[-limit:]]
     warns = [str(w) for w in summary.get("warnings") or []][:2]
     return "; ".join(texts + [f"warning: {w}" for w in warns])
+
+
+def starvation_signs(summary: Mapping[str, Any] | None) -> list[str]:
+    """Events of a flight that say the machine, not the planner, was too slow (loopback cannot lose packets)."""
+    if summary is None:
+        return []
+    return [f"t={e.get('t_s')}: {e.get('text')}" for e in summary.get("events") or []
+            if isinstance(e, Mapping) and any(m in str(e.get("text")) for m in STARVATION_MARKERS)]
 
 
 def judge(summary: Mapping[str, Any] | None, error: str | None, expected_servable: Mapping[str, bool]) -> Verdict:

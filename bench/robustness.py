@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.flight import fly, with_overrides
-from bench.judge import Verdict, group_failures, judge
+from bench.judge import Verdict, group_failures, judge, starvation_signs
 from bench.runlog import Job, RunLog, run_jobs
 from bench.scenarios import KINDS, scenarios
 
@@ -54,6 +54,12 @@ def describe(row: Mapping[str, Any]) -> str:
     return "success" if v.success else "FAIL: " + "; ".join(f.category for f in v.failures)
 
 
+def refly_starved(row: Mapping[str, Any]) -> bool:
+    """Fly again: starved or summary-less, and not flown again already."""
+    bad = row.get("summary") is None or bool(starvation_signs(row.get("summary")))
+    return bad and not row.get("previous")
+
+
 def _fly_one(speedup: float) -> Any:
     def run(job: Job) -> dict[str, Any]:
         rec = fly(job.mission, job.out, speedup=speedup)
@@ -65,6 +71,7 @@ def _fly_one(speedup: float) -> Any:
 
 def planner_stats(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     verdicts = [(str(r["meta"]["scenario"]), _verdict(r)) for r in rows]
+    starved = {str(r["meta"]["scenario"]): starvation_signs(r.get("summary")) for r in rows}
     n = len(verdicts)
     ok = sum(v.success for _, v in verdicts)
     short = [v for _, v in verdicts if v.shortfall_bits > 0]
@@ -76,7 +83,9 @@ def planner_stats(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "clearance_violations": sum(v.clearance_violated for _, v in verdicts),
         "shortfall_flights": len(short), "shortfall_kbit": sum(v.shortfall_bits for v in short) / 1e3,
         "by_kind": {k: {"success": sum(x), "scenarios": len(x)} for k, x in sorted(by_kind.items())},
-        "failures": group_failures([(k, v) for k, v in verdicts if not v.success]),
+        "starved_flights": sorted(k for k, v in starved.items() if v),
+        "failures": {cat: [{**i, "starvation": starved.get(i["scenario"], [])} for i in items]
+                     for cat, items in group_failures([(k, v) for k, v in verdicts if not v.success]).items()},
     }
 
 
@@ -97,6 +106,11 @@ def report(rows: Sequence[Mapping[str, Any]], *, config: Mapping[str, Any], out:
         rate = f"{100 * s['success_rate']:.0f}%" if s["success_rate"] is not None else "–"
         md.append(f"| {p} | {s['scenarios']} | {s['success']} | {rate} | {s['clearance_violations']} | "
                   f"{s['shortfall_flights']} | {s['shortfall_kbit']:.1f} |")
+    for p in planners:
+        if stats[p]["starved_flights"]:
+            md.append(f"\n{p}: {len(stats[p]['starved_flights'])} flight(s) show telemetry/setpoint loss on "
+                      "loopback (the loaded machine was too slow): "
+                      + ", ".join(f"`{k}`" for k in stats[p]["starved_flights"]))
     md += ["\n## Success per kind\n", "| kind | " + " | ".join(planners) + " |", "|---|" + "---|" * len(planners)]
     for k in KINDS:
         cols = []
@@ -112,8 +126,9 @@ def report(rows: Sequence[Mapping[str, Any]], *, config: Mapping[str, Any], out:
             md.append("none\n")
         for cat, items in groups.items():
             md.append(f"**{cat}** ({len(items)})\n")
-            md += [f"- `{i['scenario']}`: {i['detail']} (record `{out_of.get(f'{p}/' + i['scenario'])}`)"
-                   for i in items]
+            md += [f"- `{i['scenario']}`: {i['detail']}"
+                   + (f" [machine starvation: {'; '.join(i['starvation'][:2])}]" if i["starvation"] else "")
+                   + f" (record `{out_of.get(f'{p}/' + i['scenario'])}`)" for i in items]
             md.append("")
     text = "\n".join(md) + "\n"
     doc = {"config": dict(config), "planners": stats,
@@ -139,6 +154,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS, help="results directory (default bench/results)")
     ap.add_argument("--records", type=Path, default=None, help="flight records (default OUT/records/robustness)")
     ap.add_argument("--resume", action="store_true", help="keep the raw log; fly only flights not yet in it")
+    ap.add_argument("--refly-starved", action="store_true",
+                    help="with --resume: fly again (once) flights that show machine starvation or have no summary")
     ap.add_argument("--report-only", action="store_true", help="no flights: tables from the raw log")
     args = ap.parse_args(argv)
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
@@ -151,7 +168,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows = log.rows()
     else:
         jobs = make_jobs(planners, args.scenarios, records)
-        rows = run_jobs(jobs, log, _fly_one(args.speedup), resume=args.resume, describe=describe)
+        rows = run_jobs(jobs, log, _fly_one(args.speedup), resume=args.resume, describe=describe,
+                        again=refly_starved if args.refly_starved else None)
     config = {"scenarios": len({r["meta"]["scenario"] for r in rows}), "speedup": args.speedup,
               "planners": sorted({r["meta"]["planner"] for r in rows}, key=PLANNERS.index),
               "command": "python -m bench.robustness " + " ".join(sys.argv[1:] if argv is None else argv),

@@ -72,20 +72,26 @@ def _fmt_s(s: float) -> str:
 
 def run_jobs(jobs: Iterable[Job], log: RunLog, fly_one: Callable[[Job], Mapping[str, Any]], *,
              resume: bool, progress: TextIO | None = sys.stderr,
-             describe: Callable[[Mapping[str, Any]], str] | None = None) -> list[dict[str, Any]]:
+             describe: Callable[[Mapping[str, Any]], str] | None = None,
+             again: Callable[[Mapping[str, Any]], bool] | None = None) -> list[dict[str, Any]]:
     """Fly every job not yet in ``log`` (all of them unless ``resume``), appending a row after each.
 
     ``fly_one`` returns the row fields (``summary``, ``error``, ``wall_s``, ...); the key and meta are
-    added here. A progress line per flight goes to ``progress``. Returns every row of the log.
+    added here. With ``resume``, a logged row for which ``again(row)`` is true is flown once more
+    (its new row replaces it; the earlier attempts are kept in ``previous``). A progress line per
+    flight goes to ``progress``. Returns every row of the log.
     """
     jobs = list(jobs)
     if not resume:
         log.reset()
-    done = log.keys()
-    todo = [j for j in jobs if j.key not in done]
+    logged = {r["key"]: r for r in log.rows()}
+    todo = [j for j in jobs if j.key not in logged or (again is not None and again(logged[j.key]))]
     t0 = time.perf_counter()
     for i, job in enumerate(todo, start=1):
-        row = {"key": job.key, "meta": dict(job.meta), **fly_one(job)}
+        row: dict[str, Any] = {"key": job.key, "meta": dict(job.meta), **fly_one(job)}
+        if job.key in logged:
+            before = logged[job.key]
+            row["previous"] = [*before.get("previous", []), {k: v for k, v in before.items() if k != "previous"}]
         log.append(row)
         if progress is not None:
             elapsed = time.perf_counter() - t0

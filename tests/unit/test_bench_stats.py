@@ -157,3 +157,27 @@ def test_runlog_resumes_and_ignores_a_torn_line(tmp_path: Path) -> None:
     run_jobs(jobs[:1], log, fake, resume=False, progress=None)
     assert [r["key"] for r in log.rows()] == ["k0"]
     assert json.loads(log.path.read_text().splitlines()[0])["key"] == "k0"
+
+
+def test_starvation_signs_and_refly_once(tmp_path: Path) -> None:
+    from bench.judge import starvation_signs
+    from bench.robustness import refly_starved
+
+    starved = summary()
+    starved["events"] = [{"t_s": 9.0, "kind": "failsafe", "text": "vehicle fell back to AUTO.LOITER (setpoints lost?)"},
+                         {"t_s": 9.5, "kind": "phase", "text": "TRANSIT -> HOLD: telemetry lost for 1.6 s"}]
+    assert len(starvation_signs(starved)) == 2
+    assert starvation_signs(summary()) == [] and starvation_signs(None) == []
+    assert refly_starved({"summary": starved}) and refly_starved({"summary": None, "error": "x"})
+    assert not refly_starved({"summary": summary()})
+    assert not refly_starved({"summary": starved, "previous": [{"summary": starved}]})
+
+    log = RunLog(tmp_path / "r.jsonl")
+    mission = load_mission(ROOT / "missions" / "paper-no-jamming.json")
+    jobs = [Job(key="a", mission=mission, out=tmp_path / "a"), Job(key="b", mission=mission, out=tmp_path / "b")]
+    results = iter([starved, summary(), summary()])
+    run_jobs(jobs, log, lambda job: {"summary": next(results)}, resume=False, progress=None)
+    rows = {r["key"]: r for r in run_jobs(jobs, log, lambda job: {"summary": next(results)}, resume=True,
+                                          progress=None, again=refly_starved)}
+    assert rows["a"]["summary"] == summary() and rows["a"]["previous"][0]["summary"] == starved
+    assert "previous" not in rows["b"]
