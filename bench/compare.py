@@ -28,7 +28,7 @@ from bench.flight import fly, with_overrides
 from bench.judge import starvation_signs
 from bench.runlog import Job, RunLog, run_jobs
 from bench.seeding import seeded
-from bench.stats import CellStats, aggregate, flight_metrics, markdown_table
+from bench.stats import CellStats, aggregate, flight_metrics, markdown_table, md_cell
 from companion.errors import UavdcError
 from companion.mission import load_mission
 
@@ -92,7 +92,7 @@ def build_cells(rows: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str], Cell
 
 def claims_markdown(claims: Sequence[Claim]) -> str:
     lines = ["| claim | verdict | measured |", "|---|---|---|"]
-    lines += [f"| {c.statement} | **{c.verdict}** | {c.detail} |" for c in claims]
+    lines += [f"| {md_cell(c.statement)} | **{c.verdict}** | {md_cell(c.detail)} |" for c in claims]
     return "\n".join(lines) + "\n"
 
 
@@ -199,7 +199,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         jobs = make_jobs(planners, args.seeds, records)
         rows = run_jobs(jobs, log, _fly_one(args.speedup), resume=args.resume, describe=describe,
                         again=refly_starved if args.refly_starved else None)
-    config = {"seeds": args.seeds, "speedup": args.speedup, "planners": planners,
+    seeds = 1 + max((int(r["meta"]["seed"]) for r in rows), default=args.seeds - 1)
+    config = {"seeds": seeds, "speedup": args.speedup,
+              "planners": sorted({str(r["meta"]["planner"]) for r in rows}, key=PLANNERS.index),
               "command": "python -m bench.compare " + " ".join(sys.argv[1:] if argv is None else argv),
               "machine": platform.platform(), "wall_s": round(time.perf_counter() - t0, 1)}
     text, claims = report(rows, config=config, out=args.out, figures=None if args.no_figures else

@@ -28,6 +28,7 @@ __all__ = [
     "flight_metrics",
     "format_mean_std",
     "markdown_table",
+    "md_cell",
     "mean_std",
 ]
 
@@ -141,12 +142,17 @@ def format_mean_std(v: MeanStd | None, digits: int) -> str:
     return f"{v.mean:.{digits}f} ± {v.std:.{digits}f}"
 
 
+def md_cell(text: str) -> str:
+    """Text made safe for a markdown table cell (a bare '|' would split the column)."""
+    return text.replace("|", "\\|")
+
+
 def markdown_table(rows: Sequence[tuple[str, str, CellStats]]) -> str:
     """A markdown table: one row per (mission, planner) cell, the columns of :data:`METRICS`."""
     head = ["mission", "planner", "completed", *(m.header for m in METRICS)]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = ["| " + " | ".join(md_cell(h) for h in head) + " |", "|" + "---|" * len(head)]
     for mission, planner, cell in rows:
         cols = [mission, planner, f"{cell.completed}/{cell.flights}"]
         cols += [format_mean_std(cell.metrics.get(m.key), m.digits) for m in METRICS]
-        lines.append("| " + " | ".join(cols) + " |")
+        lines.append("| " + " | ".join(md_cell(c) for c in cols) + " |")
     return "\n".join(lines) + "\n"

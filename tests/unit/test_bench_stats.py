@@ -181,3 +181,12 @@ def test_starvation_signs_and_refly_once(tmp_path: Path) -> None:
                                           progress=None, again=refly_starved)}
     assert rows["a"]["summary"] == summary() and rows["a"]["previous"][0]["summary"] == starved
     assert "previous" not in rows["b"]
+
+
+def test_markdown_escapes_pipes() -> None:
+    table = markdown_table([("m", "cfc", aggregate([summary()]))])
+    header = table.splitlines()[0]
+    assert "∫\\|a\\|dt" in header
+    # Every row has as many unescaped separators as the header.
+    counts = {line.replace("\\|", "").count("|") for line in table.splitlines()}
+    assert len(counts) == 1
