@@ -38,7 +38,7 @@ from companion.planning.sca import (
     run_sca,
     update_masks,
 )
-from companion.planning.sca_fast import Backend, FastSubproblemSolver
+from companion.planning.sca_cache import SolverCache
 from companion.planning.sca_reference import ReferenceSolver
 from companion.planning.types import (
     Corridor,
@@ -83,50 +83,6 @@ def _default_builder() -> InitialPathBuilder:
     from companion.planning.initial_path import build_initial_path
 
     return build_initial_path
-
-
-class SolverCache:
-    """Fast-path solver structures kept across plans, keyed by the problem's structure.
-
-    A structure built for horizon N also serves somewhat shorter horizons (the
-    extra slots are pinned at the goal), so a receding horizon reuses it as N
-    shrinks — but only down to N / REUSE_SPAN: every padded slot still costs
-    the interior-point solver as much as a real one (a 350-slot structure kept
-    for an 8-slot plan made that plan ~40x slower), so a much shorter horizon
-    gets a structure of its own. At most MAX_STRUCTURES are kept (least
-    recently used dropped).
-    """
-
-    REUSE_SPAN = 1.5
-    MAX_STRUCTURES = 6
-
-    def __init__(self, backend: Backend = "piqp") -> None:
-        self.backend: Backend = backend
-        self._solvers: dict[tuple[int, int, int, float, int], FastSubproblemSolver] = {}
-        self.builds = 0
-
-    def get(self, problem: ScaProblem) -> FastSubproblemSolver:
-        key = (problem.n_sensors, problem.n_obstacles, problem.facet_normals.shape[0], problem.slot_s)
-        n = problem.n_slots
-        span = n if problem.moving_end else max(n * self.REUSE_SPAN, n + 10)
-        fits = [k for k in self._solvers if k[:4] == key and n <= k[4] <= span]
-        if fits:
-            best = min(fits, key=lambda k: k[4])
-            solver = self._solvers.pop(best)
-            self._solvers[best] = solver  # most recently used last
-            return solver
-        # Round the horizon up so that a few more slots later do not force a rebuild.
-        n_struct = n if problem.moving_end else _bucket(n)
-        solver = FastSubproblemSolver(problem, backend=self.backend, n_struct=n_struct)
-        self._solvers[(*key, solver.layout.n_slots)] = solver
-        self.builds += 1
-        while len(self._solvers) > self.MAX_STRUCTURES:
-            del self._solvers[next(iter(self._solvers))]
-        return solver
-
-
-def _bucket(n: int) -> int:
-    return int(math.ceil(n * 1.1 / 10.0) * 10)
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,7 +224,7 @@ def plan_from_state(
     mission = ctx.mission
     bits = np.asarray(bits_remaining, dtype=float).reshape(-1)
     build = builder or _default_builder()
-    cache = cache or SolverCache()
+    cache = cache or SolverCache("daqp")
     iters_cap = max_iters or mission.planner.sca_max_iters
     radius = ctx.jammer_radius_m if ctx.jammer_radius_m.size else None
     ids = list(ctx.jammer_ids)
@@ -354,13 +310,23 @@ def plan_from_state(
         if kappa is None:
             # Warm start: the data slots are where the shifted plan already collects.
             kappa, _, _ = update_masks(problem, p_init, None, None)
-        sub = _sub(problem, solver, cache)
+        sub = _sub(problem, solver, cache, state.t_s)
         fallback_note: tuple[str, ...] = ()
         tail = warm if head is not None else None
 
-        def passes(sol: QpSolution, tail: Trajectory | None = tail, jam: FloatArray = jam_slots) -> bool:
+        checked: dict[int, tuple[QpSolution, Trajectory, Any]] = {}  # the accepted iterate's check, reused below
+
+        def passes(
+            sol: QpSolution,
+            tail: Trajectory | None = tail,
+            jam: FloatArray = jam_slots,
+            memo: dict[int, tuple[QpSolution, Trajectory, Any]] = checked,
+        ) -> bool:
             tr = _assemble(state.t_s, mission.planner.slot_s, sol, tail)
-            return check_trajectory(mission, ctx.channel, tr, jam, bits, start=state, unservable=unserv)[0]
+            out = check_trajectory(mission, ctx.channel, tr, jam, bits, start=state, unservable=unserv)
+            memo.clear()
+            memo[id(sol)] = (sol, tr, out)
+            return out[0]
 
         accept = passes if early_accept else None
         try:
@@ -371,7 +337,7 @@ def plan_from_state(
             try:
                 if solver != "fast" or problem.moving_end:
                     raise  # the reference model ends at rest: no fallback for a receding head
-                if isinstance(sub, FastSubproblemSolver) and sub.last_infeasible:
+                if getattr(sub, "last_infeasible", False):
                     raise  # certified infeasible (after a fresh setup): the reference model agrees
                 # The embedded solver can fail numerically where the conic reference does not.
                 log.append("fallback")
@@ -391,11 +357,15 @@ def plan_from_state(
                 continue
         total_iters += outcome.iterations
         sol = outcome.solution
-        traj = _assemble(state.t_s, problem.slot_s, sol, tail)
+        memo = checked.get(id(sol))
+        if memo is not None and memo[0] is sol:
+            _, traj, (ok, reasons, sensors, clear) = memo
+        else:
+            traj = _assemble(state.t_s, problem.slot_s, sol, tail)
+            ok, reasons, sensors, clear = check_trajectory(
+                mission, ctx.channel, traj, jam_slots, bits, start=state, unservable=unserv
+            )
         prev_p = traj.p
-        ok, reasons, sensors, clear = check_trajectory(
-            mission, ctx.channel, traj, jam_slots, bits, start=state, unservable=unserv
-        )
         status: StatusName = "converged" if outcome.converged or outcome.accepted else "max_iters"
         stats = SolveStats(
             ms=(clock() - t_start) * 1e3,
@@ -437,7 +407,7 @@ def plan_from_state(
                 state,
                 bits,
                 feasible_result,
-                sub_for=lambda pr: _sub(pr, solver, cache),
+                sub_for=lambda pr: _sub(pr, solver, cache, state.t_s),
                 iters_cap=iters_cap,
                 config=config,
                 unserv=unserv,
@@ -549,8 +519,8 @@ def _hover_for_shortfall(
     return out
 
 
-def _sub(problem: ScaProblem, solver: str, cache: SolverCache) -> SubproblemSolver:
-    return cache.get(problem) if solver == "fast" else ReferenceSolver()
+def _sub(problem: ScaProblem, solver: str, cache: SolverCache, t_s: float | None = None) -> SubproblemSolver:
+    return cache.get(problem, t_s=t_s) if solver == "fast" else ReferenceSolver()
 
 
 def _compress(

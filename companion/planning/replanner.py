@@ -33,7 +33,7 @@ from companion.planning.planner import (
     context_for,
     plan_from_state,
 )
-from companion.planning.sca_fast import Backend
+from companion.planning.sca_cache import CacheBackend
 from companion.planning.types import JammerEstimate, PlanResult, SolveStats, Trajectory, VehicleState
 
 __all__ = ["DEFAULT_ZETA_M", "WARM_MAX_ITERS", "Replanner"]
@@ -55,7 +55,7 @@ class Replanner:
         *,
         channel: Channel | None = None,
         builder: InitialPathBuilder | None = None,
-        backend: Backend = "piqp",
+        backend: CacheBackend = "daqp",
         zeta_m: float = DEFAULT_ZETA_M,
         warm_max_iters: int = WARM_MAX_ITERS,
         horizon_slots: int | None = HORIZON_SLOTS,

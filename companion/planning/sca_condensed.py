@@ -1,0 +1,555 @@
+"""Condensed form of the SCA subproblem: the states eliminated, a dense QP in the jerks.
+
+The motion model is linear in the jerk inputs and the start state (eqs. 12-23):
+per axis P = T_p J + B_p, V = T_v J + B_v, A = T_a J + B_a, with the lower
+triangular T matrices of :mod:`~companion.planning.dynamics`. Substituting them
+into the subproblem of :mod:`companion.planning.sca` leaves a dense QP in the
+3N jerks (and the slacks)
+
+    minimise ½ xᵀ H x + fᵀ x   s.t.  end state (26h),  lower <= A x <= upper,
+
+whose Hessian is block diagonal: one N x N block, the same for the three axes,
+from (24)/(25) and the proximal term. The rows are the end state (equalities),
+the polytope rows (26d)/(26e), v_z/a_z, the heights (26f) and the obstacle /
+rate / data rows of the linearisation — only rows that can bind: obstacle rows
+switched off by λ (big-M) or pruned, and rate rows off κ, are left out, and so
+are the rows of slot N, which the end state fixes (they bound its slack).
+
+Solved with DAQP, a dual active-set method, on y = R x (H = RᵀR, so DAQP
+sees the identity Hessian; the rows T R⁻¹ are formed with BLAS). Two things
+keep the work proportional to the rows that bind rather than to the ~16 N rows
+there are:
+
+- *rows on demand*: each row is a 3-vector on one state (p, v or a) of one
+  slot, so all of them are evaluated on a candidate solution in O(rows); the
+  QP is solved on a working set (equalities, data rows, the rows active at the
+  last solution) and the violated rows are added until none is — then the
+  solution is that of the full QP (the rows left out have zero multipliers);
+- *warm start*: the active set of the last solve is kept per row identity
+  (kind, slot, index) and, shifted by the elapsed slots in a receding horizon,
+  starts the next solve, so a replan or a later SCA iteration needs a few
+  active-set iterations.
+
+The slacks are exact penalties, so the QP is first solved *without* them; that
+solution is the penalised subproblem's own whenever the multipliers stay below
+the penalties (the KKT conditions of the penalised QP then hold with zero
+slacks), which is checked. Otherwise the QP with the slacks is solved; they get
+a tiny quadratic weight there (an active-set method needs a positive definite
+Hessian), and the objective reported is the subproblem's own.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg as sla
+from numpy.typing import NDArray
+
+from companion.errors import SolverFailed
+from companion.planning.dynamics import motion_matrices, motion_offsets
+from companion.planning.sca import Linearization, QpSolution, ScaProblem, effort
+
+__all__ = ["CondensedSubproblemSolver"]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+# Quadratic weight of a slack relative to the smallest pivot of the jerk block: the penalised
+# solution moves by ~weight/penalty (negligible), and the Hessian is positive definite.
+SLACK_WEIGHT = 1.0
+DAQP_OK = (1, 2)  # optimal, soft-optimal
+DAQP_INFEASIBLE = -1
+DAQP_EQUALITY = 5
+DAQP_ACTIVE = 1  # sense bits: active (at the upper bound), | 2 for the lower bound
+DAQP_LOWER = 2
+BIG = 1e30  # DAQP's "no bound"
+SLACK_ZERO = 1e-7  # a slack above this was needed
+VIOLATION_TOL = 1e-6  # a row outside the working set violated by more (relative) joins it
+MAX_ROUNDS = 30  # working-set rounds before the full row set is used
+# Row kinds; a row is identified across solves by its code (kind, slot, index) for warm starts.
+EQ, VEL, ACC, VZ, AZ, HGT, OBS_XY, OBS_Z, RATE, DATA, SLACK = range(11)
+_SLOT_CODE = 10_000
+_KIND_CODE = 1_000_000
+P_STATE, V_STATE, A_STATE = 0, 1, 2
+
+
+_BLAS: list[Any] = []  # threadpoolctl controller, made on first use (not at import)
+
+
+def _one_blas_thread() -> Any:
+    """Context: BLAS on one thread. The matrices are small (N <= a few hundred); on a busy 2-core
+    machine OpenBLAS's threads turned a 0.06 ms 116 x 116 product into ~20 ms."""
+    from threadpoolctl import ThreadpoolController
+
+    if not _BLAS:
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0].limit(limits=1, user_api="blas")
+
+
+def _code(kind: int | IntArray, slot: int | IntArray, index: int | IntArray) -> IntArray:
+    return np.asarray((np.asarray(kind) * _KIND_CODE + np.asarray(slot)) * _SLOT_CODE + np.asarray(index), np.int64)
+
+
+def _shift_codes(codes: IntArray, slots: int) -> IntArray:
+    kind = codes // (_KIND_CODE * _SLOT_CODE)
+    slot = (codes // _SLOT_CODE) % _KIND_CODE
+    index = codes % _SLOT_CODE
+    moves = (kind != DATA) & (kind != EQ) & (slot > 0)  # slot 0: not tied to a slot
+    slot = np.where(moves, slot - slots, slot)
+    keep = ~moves | (slot >= 1)
+    return _code(kind[keep], slot[keep], index[keep])
+
+
+@dataclass(frozen=True, slots=True)
+class _Catalogue:
+    """Every row lower <= c · X_q[n] (+ slack) <= upper that can bind, as data (no matrix)."""
+
+    kind: IntArray
+    state: IntArray  # P_STATE / V_STATE / A_STATE
+    slot: IntArray  # 1..N
+    index: IntArray
+    coef: FloatArray  # (R, 3)
+    slack: IntArray  # slack column (-1: none)
+    lower: FloatArray
+    upper: FloatArray
+    data_coef: FloatArray  # (K', N, 3) data rows: Σ_n coef · p_n + s_k >= data_lower
+    data_sn: IntArray
+    data_lower: FloatArray
+    slack_lower: FloatArray  # (N + 2K,) lower bounds of the slacks (slot N's and σ_k's constant rows)
+
+    @property
+    def code(self) -> IntArray:
+        return _code(self.kind, self.slot, self.index)
+
+    @property
+    def group(self) -> IntArray:
+        """Slot of an obstacle row, SN of a rate row (whose multipliers share one slack)."""
+        return np.where((self.kind == OBS_XY) | (self.kind == OBS_Z), self.slot, self.index)
+
+
+def _catalogue(problem: ScaProblem, lin: Linearization) -> _Catalogue:
+    n, k_sn = problem.n_slots, problem.n_sensors
+    inner = np.arange(1, n)
+    m1 = n - 1
+    kinds: list[IntArray] = []
+    states: list[IntArray] = []
+    slots: list[IntArray] = []
+    idxs: list[IntArray] = []
+    coefs: list[FloatArray] = []
+    slacks: list[IntArray] = []
+    lows: list[FloatArray] = []
+    ups: list[FloatArray] = []
+
+    def add(
+        kind: int,
+        state: int,
+        slot: IntArray,
+        index: IntArray,
+        coef: FloatArray,
+        slack: IntArray | int,
+        lo: FloatArray | float,
+        up: FloatArray | float,
+    ) -> None:
+        r = slot.size
+        kinds.append(np.full(r, kind, dtype=np.int64))
+        states.append(np.full(r, state, dtype=np.int64))
+        slots.append(slot.astype(np.int64))
+        idxs.append(np.broadcast_to(np.asarray(index, dtype=np.int64), (r,)))
+        coefs.append(np.broadcast_to(coef, (r, 3)))
+        slacks.append(np.broadcast_to(np.asarray(slack, dtype=np.int64), (r,)))
+        lows.append(np.broadcast_to(np.asarray(lo, dtype=float), (r,)))
+        ups.append(np.broadcast_to(np.asarray(up, dtype=float), (r,)))
+
+    # (26h) end state at slot N.
+    eye = np.eye(3)
+    end = (problem.goal, problem.v_end, problem.a_end)
+    for q in (P_STATE, V_STATE, A_STATE):
+        add(EQ, q, np.full(3, n), 3 * q + np.arange(3), eye, -1, end[q], end[q])
+    # (26d)/(26e): facets of the horizontal polygon, two-sided, slots 1..N-1.
+    c = problem.facet_normals
+    f2 = c.shape[0]
+    c3 = np.column_stack([c, np.zeros(f2)])
+    for kind, q, lim in ((VEL, V_STATE, problem.v_h_lim), (ACC, A_STATE, problem.a_h_lim)):
+        add(kind, q, np.tile(inner, f2), np.repeat(np.arange(f2), m1), np.repeat(c3, m1, axis=0), -1, -lim, lim)
+    ez = eye[2]
+    add(VZ, V_STATE, inner, np.zeros(m1, dtype=np.int64), ez, -1, -problem.v_z_lim, problem.v_z_lim)
+    add(AZ, A_STATE, inner, np.zeros(m1, dtype=np.int64), ez, -1, -problem.a_z_lim, problem.a_z_lim)
+    add(HGT, P_STATE, inner, np.zeros(m1, dtype=np.int64), ez, -1, problem.h_min, problem.h_max)
+    # Obstacles (46)/(49): rows that can bind (on, λ = 0, not pruned), slots 1..N-1, slack s_n.
+    lb_xy, lb_z = lin.obstacle_rows(problem)
+    on_xy = np.isfinite(lb_xy) & (lin.lam_xy < 0.5)
+    on_z = np.isfinite(lb_z) & (lin.lam_z < 0.5)
+    rn, rm = np.nonzero(on_xy[1:n])
+    nrm = lin.obs_normal[1:n][rn, rm]
+    add(OBS_XY, P_STATE, rn + 1, rm, np.column_stack([nrm, np.zeros(rn.size)]), rn, lb_xy[1:n][rn, rm], BIG)
+    rn, rm = np.nonzero(on_z[1:n])
+    add(OBS_Z, P_STATE, rn + 1, rm, ez, rn, lb_z[1:n][rn, rm], BIG)
+    slack_lower = np.zeros(n + 2 * k_sn)
+    need_n = np.concatenate(
+        [lb_xy[n][on_xy[n]] - lin.obs_normal[n][on_xy[n]] @ end[0][:2], lb_z[n][on_z[n]] - end[0][2]]
+    )
+    slack_lower[n - 1] = max(float(np.max(need_n, initial=0.0)), 0.0)
+    # (41) rate rows on the κ-slots 1..N-1, slack σ_k; slot N's rows are constants.
+    lb_rate = lin.rate_rows(problem)
+    rk, rn = np.nonzero(np.isfinite(lb_rate[:, 1:n]))
+    add(RATE, P_STATE, rn + 1, rk, lin.rate_grad[:, 1:n][rk, rn], n + rk, lb_rate[:, 1:n][rk, rn], BIG)
+    end_rate = lb_rate[:, n] - lin.rate_grad[:, n] @ end[0]
+    slack_lower[n : n + k_sn] = np.maximum(np.where(np.isfinite(end_rate), end_rate, 0.0), 0.0)
+    # (42) data rows.
+    coef, lb_data = lin.data_rows(problem)
+    ks = np.nonzero(np.isfinite(lb_data))[0]
+    return _Catalogue(
+        kind=np.concatenate(kinds),
+        state=np.concatenate(states),
+        slot=np.concatenate(slots),
+        index=np.concatenate(idxs),
+        coef=np.concatenate(coefs),
+        slack=np.concatenate(slacks),
+        lower=np.concatenate(lows),
+        upper=np.concatenate(ups),
+        data_coef=coef[ks, 1:],
+        data_sn=ks.astype(np.int64),
+        data_lower=lb_data[ks],
+        slack_lower=slack_lower,
+    )
+
+
+class CondensedSubproblemSolver:
+    """The subproblem of :class:`~companion.planning.sca.Linearization` as a dense QP in the jerks.
+
+    One instance serves one horizon N (``compatible``). The active set of the
+    last solve is kept; ``align(t_s)`` / ``shift(k)`` move it to a later start
+    for the next receding-horizon step and the next solve starts from it
+    (``forget`` drops it).
+    """
+
+    def __init__(self, problem: ScaProblem) -> None:
+        self.n_slots = problem.n_slots
+        self.n_sensors = problem.n_sensors
+        self.n_obstacles = problem.n_obstacles
+        self.n_facet_pairs = int(problem.facet_normals.shape[0])
+        self.slot_s = problem.slot_s
+        mm = motion_matrices(problem.n_slots, problem.slot_s)
+        self.T = np.stack([mm.T_p, mm.T_v, mm.T_a])  # (3, N, N): p, v, a
+        self._TvTv = mm.T_v.T @ mm.T_v
+        self._TaTa = mm.T_a.T @ mm.T_a
+        self._active = np.zeros(0, dtype=np.int64)  # codes of the rows active at the last solution
+        self._active_upper = np.zeros(0, dtype=np.int64)  # ... of those, at their upper bound
+        self.t_s: float | None = None  # start time of the last solve (see ``align``)
+        self.last_iterations = 0  # DAQP iterations of the last solve (all rounds)
+        self.last_rounds = 0  # working-set rounds of the last solve
+        self.last_rows = 0  # rows in the last working set
+        self.last_infeasible = False
+        self.last_soft = False  # the last solve was the QP with the slacks
+        self._slacks_needed = False  # ... and some slack was positive: start with it next time
+
+    def compatible(self, problem: ScaProblem) -> bool:
+        return (
+            problem.n_slots == self.n_slots
+            and problem.n_sensors == self.n_sensors
+            and problem.n_obstacles == self.n_obstacles
+            and problem.facet_normals.shape[0] == self.n_facet_pairs
+            and problem.slot_s == self.slot_s
+        )
+
+    def forget(self) -> None:
+        """Drop the kept active set (the next solve starts cold)."""
+        self._slacks_needed = False
+        self._active = np.zeros(0, dtype=np.int64)
+        self._active_upper = np.zeros(0, dtype=np.int64)
+
+    def shift(self, slots: int) -> None:
+        """Move the kept active set ``slots`` slots earlier (a receding-horizon step)."""
+        if slots == 0 or self._active.size == 0:
+            return
+        self._active = _shift_codes(self._active, slots)
+        self._active_upper = _shift_codes(self._active_upper, slots)
+
+    def inherit(self, other: CondensedSubproblemSolver) -> None:
+        """Start from another horizon's kept active set (rows beyond this horizon never match)."""
+        if other.slot_s == self.slot_s and other.n_sensors == self.n_sensors:
+            self._active, self._active_upper = other._active.copy(), other._active_upper.copy()
+            self._slacks_needed = other._slacks_needed
+            self.t_s = other.t_s
+
+    def align(self, t_s: float) -> None:
+        """Shift the kept active set from the last solve's start time to ``t_s`` (whole slots)."""
+        if self.t_s is not None:
+            self.shift(round((t_s - self.t_s) / self.slot_s))
+        self.t_s = t_s
+
+    # -- solve ------------------------------------------------------------------------
+
+    def solve(self, problem: ScaProblem, lin: Linearization) -> QpSolution:
+        if not self.compatible(problem):
+            raise ValueError("problem does not match the solver's horizon")
+        with _one_blas_thread():
+            return self._solve(problem, lin)
+
+    def _solve(self, problem: ScaProblem, lin: Linearization) -> QpSolution:
+        n, k_sn = self.n_slots, self.n_sensors
+        d = self.slot_s
+        off = np.empty((3, n, 3))  # B_p, B_v, B_a (19), (21), (23) per axis
+        for axis in range(3):
+            b = motion_offsets(n, d, float(problem.p0[axis]), float(problem.v0[axis]), float(problem.a0[axis]))
+            off[:, :, axis] = np.stack(b)
+        s, w = problem.obj_scale, problem.weights
+        tp = self.T[0]
+        prox = lin.prox[1:]
+        h_blk = 2.0 * (s * w[0] * self._TvTv + s * w[1] * self._TaTa + (tp.T * prox) @ tp)
+        h_blk[np.diag_indices_from(h_blk)] += 2.0 * s * w[2]
+        r_blk, info = sla.lapack.dpotrf(h_blk, lower=0)
+        if info != 0:
+            raise SolverFailed(f"condensed subproblem: Hessian not positive definite (dpotrf {info})")
+        r_blk = np.triu(r_blk)
+        r_inv, info = sla.lapack.dtrtri(r_blk, lower=0)  # (not solve_triangular: its threaded trsm is slow)
+        if info != 0:
+            raise SolverFailed(f"condensed subproblem: singular Cholesky factor (dtrtri {info})")
+        mats = self.T @ r_inv  # (3, N, N): T_q R⁻¹
+        g = 2.0 * (
+            s * w[0] * (self.T[1].T @ off[1])
+            + s * w[1] * (self.T[2].T @ off[2])
+            + tp.T @ (prox[:, None] * (off[0] - lin.p_ref[1:]))
+        )
+        f_jerk = (r_inv.T @ g).T.reshape(-1)  # R⁻ᵀ f, axis-major
+        cat = _catalogue(problem, lin)
+        pivot = float(np.min(np.diag(h_blk)))
+        y = None
+        iters = 0
+        # The hard rows first, unless slot N's rows need a slack or the last solve did (proving a
+        # hard QP infeasible costs an active-set method many iterations).
+        slot_n_ok = cat.slack_lower[n - 1] <= 0.0 and not np.any(cat.slack_lower[n : n + k_sn] > 0.0)
+        if slot_n_ok and not self._slacks_needed:
+            y = self._solve_hard(problem, cat, off, mats, r_inv, f_jerk)
+            iters = self.last_iterations
+        if y is None:
+            jerk, slack = self._solve_soft(problem, cat, off, mats, r_inv, f_jerk, pivot)
+            self.last_iterations += iters
+            self._slacks_needed = bool(np.any(slack > SLACK_ZERO))
+        else:
+            jerk, slack = y, np.zeros(n + 2 * k_sn)
+        return self._unpack(problem, lin, jerk, slack, off)
+
+    def _states(self, jerk: FloatArray, off: FloatArray) -> FloatArray:
+        """(3, N, 3) p, v, a at slots 1..N from the jerks (N, 3): (15)-(17)."""
+        return np.asarray(self.T @ jerk + off)
+
+    def _values(self, cat: _Catalogue, x_states: FloatArray, slack: FloatArray | None) -> FloatArray:
+        val = np.einsum("ri,ri->r", cat.coef, x_states[cat.state, cat.slot - 1])
+        if slack is not None:
+            has = cat.slack >= 0
+            val[has] += slack[cat.slack[has]]
+        return val
+
+    def _matrix(
+        self, cat: _Catalogue, rows: IntArray, off: FloatArray, mats: FloatArray, n_slack: int, r_s: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """A_y, lower, upper of the catalogue rows ``rows`` followed by the data rows."""
+        n = self.n_slots
+        n_var = n_slack + 3 * n
+        k_d = cat.data_sn.size
+        a = np.zeros((rows.size + k_d, n_var))
+        st, sl = cat.state[rows], cat.slot[rows] - 1
+        m_rows = mats[st, sl]  # (r, N)
+        coef = cat.coef[rows]
+        for axis in range(3):
+            col = n_slack + axis * n
+            a[: rows.size, col : col + n] = coef[:, axis : axis + 1] * m_rows
+        shift = np.einsum("ri,ri->r", coef, off[st, sl])
+        lower = cat.lower[rows] - shift
+        upper = cat.upper[rows] - shift
+        if n_slack:
+            sc = cat.slack[rows]
+            has = np.nonzero(sc >= 0)[0]
+            a[has, sc[has]] = 1.0 / r_s
+        if k_d:
+            for axis in range(3):
+                col = n_slack + axis * n
+                a[rows.size :, col : col + n] = cat.data_coef[:, :, axis] @ mats[0]
+            if n_slack:
+                a[rows.size + np.arange(k_d), n + self.n_sensors + cat.data_sn] = 1.0 / r_s
+            lower = np.concatenate([lower, cat.data_lower - np.einsum("kni,ni->k", cat.data_coef, off[0])])
+            upper = np.concatenate([upper, np.full(k_d, BIG)])
+        return a, np.maximum(lower, -BIG), np.minimum(upper, BIG)
+
+    def _working_set(
+        self,
+        cat: _Catalogue,
+        off: FloatArray,
+        mats: FloatArray,
+        r_inv: FloatArray,
+        f: FloatArray,
+        bounds: tuple[FloatArray, FloatArray] | None,
+        r_s: float,
+    ) -> tuple[FloatArray, FloatArray, IntArray, FloatArray, int]:
+        """Solve on a growing working set until no catalogue row is violated.
+
+        Returns y, the multipliers of (working rows, data rows), the working rows,
+        the slacks (zeros without), and the exit flag.
+        """
+        import daqp
+
+        n = self.n_slots
+        n_slack = 0 if bounds is None else bounds[0].size
+        codes = cat.code
+        data_codes = _code(DATA, 0, cat.data_sn)
+        in_set = (cat.kind == EQ) | np.isin(codes, self._active)
+        scale = 1.0 + np.minimum(np.abs(cat.lower), np.abs(cat.upper))
+        self.last_iterations = 0
+        self.last_rounds = 0
+        flag = 0
+        y = np.zeros(n_slack + 3 * n)
+        lam = np.zeros(0)
+        rows = np.nonzero(in_set)[0]
+        slack = np.zeros(n_slack)
+        active = self._active
+        active_upper = self._active_upper
+        for rnd in range(MAX_ROUNDS + 1):
+            if rnd == MAX_ROUNDS:
+                in_set[:] = True  # give up growing: every row
+            rows = np.nonzero(in_set)[0]
+            a, lower, upper = self._matrix(cat, rows, off, mats, n_slack, r_s)
+            all_codes = np.concatenate([codes[rows], data_codes])
+            kinds = np.concatenate([cat.kind[rows], np.full(cat.data_sn.size, DATA)])
+            sense = np.where(kinds == EQ, DAQP_EQUALITY, 0).astype(np.int32)
+            free = sense == 0
+            up = np.isin(all_codes, active_upper) & free
+            lo = np.isin(all_codes, active) & free & ~up
+            sense[up] = DAQP_ACTIVE
+            sense[lo] = DAQP_ACTIVE | DAQP_LOWER
+            if bounds is not None:
+                # Obstacle slack of slot j + 1 (moves with the horizon), then σ_k and s_k (slot 0).
+                j_s = np.arange(n_slack)
+                slack_codes = _code(SLACK, np.where(j_s < n, j_s + 1, 0), np.where(j_s < n, 0, j_s - n + 1))
+                b_sense = np.where(np.isin(slack_codes, active), DAQP_ACTIVE | DAQP_LOWER, 0).astype(np.int32)
+                sense = np.concatenate([b_sense, sense])
+                lower = np.concatenate([bounds[0], lower])
+                upper = np.concatenate([bounds[1], upper])
+                all_codes = np.concatenate([slack_codes, all_codes])
+            y, _fval, flag, info = daqp.solve(np.eye(f.size), f, a, upper, lower, sense)
+            self.last_iterations += int(info.get("iterations", 0))
+            warm = ((sense & DAQP_ACTIVE) != 0) & (sense != DAQP_EQUALITY)
+            if flag not in DAQP_OK and np.any(warm):
+                sense[warm] = 0  # a poor warm start (e.g. linearly dependent rows): start cold
+                y, _fval, flag, info = daqp.solve(np.eye(f.size), f, a, upper, lower, sense)
+                self.last_iterations += int(info.get("iterations", 0))
+            self.last_rounds = rnd + 1
+            if flag not in DAQP_OK:
+                break
+            y = np.asarray(y, dtype=float)
+            lam_all = np.asarray(info["lam"], dtype=float)
+            act = (lam_all != 0.0) & (sense != DAQP_EQUALITY)
+            active, active_upper = all_codes[act], all_codes[act & (lam_all > 0.0)]
+            lam = lam_all[n_slack:]
+            jerk = r_inv @ y[n_slack:].reshape(3, n).T
+            slack = y[:n_slack] / r_s
+            val = self._values(cat, self._states(jerk, off), slack if n_slack else None)
+            viol = np.maximum(cat.lower - val, val - cat.upper) > VIOLATION_TOL * scale
+            new = viol & ~in_set
+            if not np.any(new):
+                break
+            in_set |= new
+        self.last_rows = int(rows.size + cat.data_sn.size)
+        if flag in DAQP_OK:
+            self._active, self._active_upper = active, active_upper
+        return y, lam, rows, slack, int(flag)
+
+    def _solve_hard(
+        self,
+        problem: ScaProblem,
+        cat: _Catalogue,
+        off: FloatArray,
+        mats: FloatArray,
+        r_inv: FloatArray,
+        f_jerk: FloatArray,
+    ) -> FloatArray | None:
+        """The jerks of the QP without slacks; None unless they also solve the penalised QP."""
+        y, lam, rows, _slack, flag = self._working_set(cat, off, mats, r_inv, f_jerk, None, 1.0)
+        if flag not in DAQP_OK:
+            return None
+        cfg = problem.config
+        mu = np.abs(lam)
+        kind = np.concatenate([cat.kind[rows], np.full(cat.data_sn.size, DATA)])
+        group = np.concatenate([cat.group[rows], cat.data_sn])
+        obs = (kind == OBS_XY) | (kind == OBS_Z)
+        rate = kind == RATE
+        per_slot = np.bincount(group[obs], weights=mu[obs], minlength=self.n_slots + 1)
+        per_rate = np.bincount(group[rate], weights=mu[rate], minlength=self.n_sensors)
+        if (
+            np.any(per_slot > cfg.penalty_obstacle)
+            or np.any(per_rate > cfg.penalty_rate)
+            or np.any(mu[kind == DATA] > cfg.penalty_data)
+        ):
+            return None
+        self.last_soft = False
+        self.last_infeasible = False
+        return np.asarray(r_inv @ y.reshape(3, self.n_slots).T)
+
+    def _solve_soft(
+        self,
+        problem: ScaProblem,
+        cat: _Catalogue,
+        off: FloatArray,
+        mats: FloatArray,
+        r_inv: FloatArray,
+        f_jerk: FloatArray,
+        pivot: float,
+    ) -> tuple[FloatArray, FloatArray]:
+        n, k_sn = self.n_slots, self.n_sensors
+        n_slack = n + 2 * k_sn
+        r_s = float(np.sqrt(SLACK_WEIGHT * pivot))
+        cfg = problem.config
+        f = np.concatenate(
+            [
+                np.full(n, cfg.penalty_obstacle / r_s),
+                np.full(k_sn, cfg.penalty_rate / r_s),
+                np.full(k_sn, cfg.penalty_data / r_s),
+                f_jerk,
+            ]
+        )
+        bounds = (cat.slack_lower * r_s, np.full(n_slack, BIG))
+        y, _lam, _rows, slack, flag = self._working_set(cat, off, mats, r_inv, f, bounds, r_s)
+        if flag not in DAQP_OK:
+            self.last_infeasible = flag == DAQP_INFEASIBLE
+            self.forget()
+            raise SolverFailed(f"condensed subproblem (daqp): exit flag {flag}")
+        self.last_soft = True
+        self.last_infeasible = False
+        jerk = np.asarray(r_inv @ y[n_slack:].reshape(3, n).T)
+        return jerk, np.maximum(slack, 0.0)
+
+    def _unpack(
+        self, problem: ScaProblem, lin: Linearization, jerk: FloatArray, slack: FloatArray, off: FloatArray
+    ) -> QpSolution:
+        n, k_sn = self.n_slots, self.n_sensors
+        x = self._states(jerk, off)
+        p = np.vstack([problem.p0, x[0]])
+        v = np.vstack([problem.v0, x[1]])
+        a = np.vstack([problem.a0, x[2]])
+        # The end state holds to rounding; write the exact values back (as the sparse path does).
+        p[n], v[n], a[n] = problem.goal, problem.v_end, problem.a_end
+        s_obs, s_rate, s_data = slack[:n], slack[n : n + k_sn], slack[n + k_sn :]
+        cfg = problem.config
+        f1 = effort(problem.weights, v, a, jerk)
+        prox = float(np.sum(lin.prox[1:, None] * (p[1:] - lin.p_ref[1:]) ** 2))
+        obj = (
+            problem.obj_scale * f1
+            + prox
+            + cfg.penalty_obstacle * float(np.sum(s_obs))
+            + cfg.penalty_rate * float(np.sum(s_rate))
+            + cfg.penalty_data * float(np.sum(s_data))
+        )
+        return QpSolution(
+            p=p,
+            v=v,
+            a=a,
+            j=jerk.copy(),
+            objective=obj,
+            effort=f1,
+            slack_obstacle=np.concatenate([[0.0], s_obs]),
+            slack_rate=s_rate,
+            slack_data=s_data,
+            status="solved",
+            solver_iterations=self.last_iterations,
+        )
