@@ -188,8 +188,14 @@ def interval_stats_ms(times_s: FloatArray) -> dict[str, float] | None:
     return percentile_stats(np.diff(np.sort(times_s)) * 1e3, (50, 99))
 
 
-def jammer_errors_m(planner: Sequence[Mapping[str, Any]], mission: Mission | None) -> dict[str, float] | None:
-    """Horizontal error of each jammer's last estimate in the planner log against the mission's truth."""
+def jammer_errors_m(planner: Sequence[Mapping[str, Any]], mission: Mission | None, *,
+                    predicted: bool = False) -> dict[str, float] | None:
+    """Horizontal error of each jammer's last estimate in the planner log against the mission's truth.
+
+    By default the tracker's own estimate when the replan was made (``tracked``: the tracking
+    error); with ``predicted`` (or for logs without ``tracked``) the estimate predicted to the
+    plan's start ``t_s``, as the planner used it (tracking error plus the prediction's).
+    """
     if mission is None or mission.sim is None or not mission.jammers:
         return None
     from companion.motion import jammers_xy
@@ -199,9 +205,14 @@ def jammer_errors_m(planner: Sequence[Mapping[str, Any]], mission: Mission | Non
     for rec in planner:
         for est in rec.get("jammers") or []:
             idx = _jammer_index(est.get("id"), ids) if isinstance(est, Mapping) else None
-            pos = est.get("position") if isinstance(est, Mapping) else None
-            if idx is not None and isinstance(pos, list | tuple) and len(pos) >= 2:
-                last[idx] = (float(rec["t_s"]), [float(pos[0]), float(pos[1])])
+            if idx is None:
+                continue
+            t_s, pos = rec.get("t_s"), est.get("position")
+            tracked = est.get("tracked")
+            if not predicted and isinstance(tracked, Mapping):
+                t_s, pos = tracked.get("t_s"), tracked.get("position")
+            if isinstance(t_s, int | float) and math.isfinite(t_s) and isinstance(pos, list | tuple) and len(pos) >= 2:
+                last[idx] = (float(t_s), [float(pos[0]), float(pos[1])])
     if not last:
         return None
     out: dict[str, float] = {}
@@ -330,6 +341,7 @@ def compute_summary(source: str | Path | FlightRecord, mission: Mission | None =
     summary["solve_ms"] = percentile_stats(solve, (50, 95))
     summary["setpoint_interval_ms"] = interval_stats_ms(record.setpoint_tlog_s)
     summary["jammer_error_m"] = jammer_errors_m(record.planner, m)
+    summary["jammer_prediction_error_m"] = jammer_errors_m(record.planner, m, predicted=True)
     summary["flight_window_s"] = None if window is None else [float(window[0]), float(window[1])]
 
     merged = _merge_extra(summary, {**record.extra, **(extra or {})})

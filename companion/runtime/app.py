@@ -51,6 +51,7 @@ from companion.runtime.guard import SetpointGuard
 from companion.runtime.phases import Event, EventLog, Phase, TransitionError
 from companion.runtime.planner_worker import PlannerWorker, ReplanFailure, ReplanOutcome
 from companion.runtime.setpoints import HoldSource, SetpointStreamer, SplineSource
+from companion.runtime.track_history import TrackHistory
 
 __all__ = ["Companion", "FlightOutcome", "RuntimeConfig"]
 
@@ -63,6 +64,7 @@ GOAL_SPEED_MPS = 0.6
 # Replans start from the commanded state this far ahead (vehicle s), so the new spline is ready before
 # it starts; the lead grows with the measured replan latency (a slow machine or a sped-up SITL).
 REPLAN_LEAD_S = 0.25
+BEARING_STAMP_TRUST_S = 2.0  # vehicle s: a bearing stamp further from now is not on the vehicle clock
 REPLAN_LEAD_MAX_S = 3.0
 # A plan adopted this long after its start still continues the commanded state closely (jerk·dt³/6).
 LATE_ADOPT_S = 0.5
@@ -116,6 +118,8 @@ class Companion:
             self.events.subscribe(on_event)
         self.events.subscribe(self._log_event)
         self.guard = SetpointGuard.from_mission(mission)
+        self._tracked_now: tuple[float, dict[int, list[float]]] = (math.nan, {})
+        self.track_history = TrackHistory()  # where the vehicle was, for bearings taken a moment ago
         k = len(mission.sensors)
         self.bits_required = np.array([s.data_bits for s in mission.sensors], dtype=float)
         self.bits_received = np.zeros(k)
@@ -231,6 +235,8 @@ class Companion:
                     boot = getattr(rx, "time_boot_ms", None)
                     if isinstance(boot, int):
                         self.clock.observe_boot_ms(boot)
+                        if rx.get_type() == "LOCAL_POSITION_NED" and self.frame_map is not None:
+                            self.track_history.add(boot / 1000.0, self.frame_map.mission_from_ned([rx.x, rx.y, rx.z]))
             except LinkLost:
                 await asyncio.sleep(self.clock.wall_s(0.2))
 
@@ -257,11 +263,27 @@ class Companion:
                 async for rx in self.conn.messages("JAMMER_BEARING"):
                     st = self.measured_state()
                     if st is not None:
-                        # Receipt time in vehicle seconds: robust to a payload whose clock is not the autopilot's.
-                        self.tracker.update_bearing(st.t_s, rx.jammer_id, rx.bearing_deg, rx.stddev_deg, st.p,
+                        t_s, p = self._bearing_time_and_place(rx, st)
+                        self.tracker.update_bearing(t_s, rx.jammer_id, rx.bearing_deg, rx.stddev_deg, p,
                                                     elevation_deg=rx.elevation_deg, power_dbm=rx.power_dbm)
             except LinkLost:
                 await asyncio.sleep(self.clock.wall_s(0.5))
+
+    def _bearing_time_and_place(self, rx: Any, st: VehicleState) -> tuple[float, np.ndarray]:
+        """When and where a bearing was taken: its own stamp and the vehicle's position then.
+
+        The payload's ``time_usec`` is trusted only when it is on the vehicle clock (within
+        BEARING_STAMP_TRUST_S of now, in vehicle seconds; a payload with its own clock is not);
+        otherwise the receipt time and the latest position are used.
+        """
+        stamp = getattr(rx, "time_usec", None)
+        if isinstance(stamp, int):
+            t_b = stamp * 1e-6
+            if abs(t_b - st.t_s) <= BEARING_STAMP_TRUST_S:
+                p = self.track_history.at(t_b, max_gap_s=BEARING_STAMP_TRUST_S)
+                if p is not None:
+                    return t_b, p
+        return st.t_s, st.p
 
     async def _sensor_loop(self) -> None:
         assert self.conn is not None
@@ -434,6 +456,13 @@ class Companion:
         out: list[JammerEstimate] = self.tracker.known_estimates(t_s)
         return [dataclasses.replace(j, radius_m=j.radius_m * PLAN_SIGMA / 3.0) for j in out]
 
+    def _tracked_estimates(self) -> tuple[float, dict[int, list[float]]]:
+        """The tracker's estimates now (not predicted to the plan's start): what the tracking error is judged on."""
+        now = self.clock.now()
+        if self.tracker is None or not self.mission.jammers:
+            return now, {}
+        return now, {j.index: np.round(j.position, 2).tolist() for j in self.tracker.known_estimates(now)}
+
     def replan_lead_s(self) -> float:
         """How far ahead (vehicle s) a replan starts: 1.5x the recent worst latency, at least REPLAN_LEAD_S."""
         recent = self._latency_wall_s[-10:]
@@ -466,6 +495,7 @@ class Companion:
         if start is None:
             return False
         jammers = self._planner_jammers(start.t_s)
+        self._tracked_now = self._tracked_estimates()
         loop = asyncio.get_running_loop()
         t_sent = loop.time()
         self._requested_bits = self._planner_bits()
@@ -536,6 +566,7 @@ class Companion:
                            outcome: ReplanOutcome | ReplanFailure) -> None:
         if self._planner_log is None:
             return
+        tracked_t, tracked = self._tracked_now
         doc: dict[str, Any] = {
             "t_s": round(start.t_s, 3),
             "solve_ms": round(res.stats.ms if res else outcome.wall_ms, 3),
@@ -551,10 +582,14 @@ class Companion:
                 for c in (res.corridors if res else ())
             ],
             "path": np.round(np.column_stack([res.trajectory.t_s, res.trajectory.p]), 3).tolist() if res else [],
+            # Estimates predicted to t_s (the plan's start, a lead ahead), as the planner used them, and
+            # the tracker's estimate at the time the replan was made ("tracked", what tracking is judged on).
             "jammers": [
                 {"id": self.mission.jammers[j.index].id, "position": np.round(j.position, 2).tolist(),
                  "velocity": np.round(j.velocity, 3).tolist(), "radius_m": round(float(j.radius_m), 2),
-                 "cov": np.round(j.cov[:2, :2], 3).tolist()}
+                 "cov": np.round(j.cov[:2, :2], 3).tolist(),
+                 **({"tracked": {"t_s": round(tracked_t, 3), "position": tracked[j.index]}}
+                    if j.index in tracked else {})}
                 for j in jammers
             ],
             "bits_remaining": self.bits_remaining().tolist(),

@@ -17,11 +17,14 @@ import numpy as np
 
 from companion.mission import Mission
 
-__all__ = ["GUARD_MARGIN_FRACTION", "SetpointGuard"]
+__all__ = ["GUARD_MARGIN_FRACTION", "HEIGHT_TOLERANCE_M", "SetpointGuard"]
 
 GUARD_MARGIN_FRACTION = 0.5
 # Take-off and landing legs may go below h_min, but only this close to their pad.
 PAD_RADIUS_M = 5.0
+# Heights within this of a limit pass: a plan at h_min is solved to ~1e-4 m and its spline rounds
+# to either side; refusing 9.9999 m for h_min = 10 m held the vehicle mid-collection.
+HEIGHT_TOLERANCE_M = 0.2
 # Velocity and acceleration beyond these multiples of the limits are rejected as absurd.
 LIMIT_FACTOR = 1.5
 
@@ -76,9 +79,9 @@ class SetpointGuard:
         x, y, h = p
         if not (self.x_m[0] <= x <= self.x_m[1] and self.y_m[0] <= y <= self.y_m[1]):
             return f"outside the mission box at ({x:.1f}, {y:.1f})"
-        if h > self.h_max_m + 1e-6:
+        if h > self.h_max_m + HEIGHT_TOLERANCE_M:
             return f"height {h:.1f} m above h_max {self.h_max_m:g} m"
-        if h < self.h_min_m - 1e-6:
+        if h < self.h_min_m - HEIGHT_TOLERANCE_M:
             on_pad = near_ground_ok and h >= -0.5 and bool(
                 np.any(np.hypot(self.pads[:, 0] - x, self.pads[:, 1] - y) <= PAD_RADIUS_M)
             )

@@ -256,3 +256,22 @@ def test_commands_and_sensors_only_the_companion_knows(tmp_path: Path, mission: 
     assert s["completed"] is False
     assert any("completion cannot be judged" in n for n in s["notes"])
     assert s["min_clearance_m"] is None  # no mission, no obstacles to measure against
+
+
+def test_jammer_error_is_the_tracked_estimate_and_the_prediction_is_reported_apart(mission: Mission) -> None:
+    from companion.review.metrics import jammer_errors_m
+
+    t_now, t_plan = 40.0, 42.5
+    truth_now, truth_plan = jammers_xy(mission, t_now), jammers_xy(mission, t_plan)
+    jams = []
+    for j, jam in enumerate(mission.jammers):
+        tracked = [float(truth_now[j, 0]) + 3.0, float(truth_now[j, 1]) - 4.0]  # 5 m off
+        predicted = [float(truth_plan[j, 0]) + 12.0, float(truth_plan[j, 1])]  # 12 m off
+        jams.append({"id": jam.id, "position": predicted, "tracked": {"t_s": t_now, "position": tracked}})
+    recs = [{"t_s": t_plan, "jammers": jams}]
+    tracked_err = jammer_errors_m(recs, mission)
+    predicted_err = jammer_errors_m(recs, mission, predicted=True)
+    assert tracked_err is not None and predicted_err is not None
+    for jam in mission.jammers:
+        assert tracked_err[jam.id] == pytest.approx(5.0)
+        assert predicted_err[jam.id] == pytest.approx(12.0)

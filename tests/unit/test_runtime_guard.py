@@ -39,6 +39,15 @@ def test_unsafe_setpoints_are_named(guard: SetpointGuard, p: tuple[float, float,
     assert reason is not None and why in reason
 
 
+def test_a_plan_at_a_height_limit_passes_within_the_solver_rounding(guard: SetpointGuard) -> None:
+    # Regression: a plan at h_min came out at 9.99999 m for h_min 10 m and was refused mid-collection.
+    h_min, h_max = guard.h_min_m, guard.h_max_m
+    assert guard.violation((250.0, 60.0, h_min - 1e-5)) is None
+    assert guard.violation((250.0, 60.0, h_max + 1e-5)) is None
+    assert guard.violation((250.0, 60.0, h_min - 0.5)) is not None
+    assert guard.violation((250.0, 60.0, h_max + 0.5)) is not None
+
+
 def test_ground_allowed_only_on_pads(guard: SetpointGuard) -> None:
     assert guard.violation((0.0, 0.0, 2.0), near_ground_ok=True) is None  # start pad
     assert guard.violation((500.0, 0.0, 0.0), near_ground_ok=True) is None  # goal pad
