@@ -104,12 +104,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         from companion.ground.cli_support import settings_from_args
         from companion.runtime.supervisor import simulate_with_ground
 
-        if args.signing_key_file is not None:
-            raise UsageError("--signing-key-file with --mqtt is not supported by simulate yet")
-
+        key = Path(args.signing_key_file) if args.signing_key_file else None
         record = simulate_with_ground(Path(args.mission), mission, out, settings_from_args(args, vehicle="1"),
                                       speedup=args.speedup, autopilot=args.autopilot,
-                                      progress=None if args.quiet else sys.stderr)
+                                      progress=None if args.quiet else sys.stderr, signing_key_file=key)
         outcome, summary = record.outcome, record.summary
     else:
         key = Path(args.signing_key_file) if args.signing_key_file else None

@@ -370,11 +370,18 @@ async def serve_ground(config: RuntimeConfig, settings: MqttSettings, *, mission
 
 
 def simulate_with_ground(mission_path: Path, mission: Mission, out: Path, settings: MqttSettings, *,
-                         speedup: float, autopilot: str, progress: TextIO | None) -> FlightRecord:
-    """``companion simulate --mqtt``: :func:`companion.runtime.simulate.simulate` plus the ground link."""
+                         speedup: float, autopilot: str, progress: TextIO | None,
+                         signing_key_file: Path | None = None) -> FlightRecord:
+    """``companion simulate --mqtt``: :func:`companion.runtime.simulate.simulate` plus the ground link.
+
+    ``signing_key_file``: the SITL and the companion sign with that key (MAVLink 2 signing).
+    """
+    from companion.link.signing import signing_from_key_file
 
     async def fly(config: RuntimeConfig) -> FlightRecord:
         (record,) = await serve_ground(config, settings, mission=mission)
         return record
 
-    return run_against_sitl(mission_path, out, fly, speedup=speedup, autopilot=autopilot, progress=progress)
+    sitl_args = None if signing_key_file is None else ["--signing-key-file", str(signing_key_file)]
+    return run_against_sitl(mission_path, out, fly, speedup=speedup, autopilot=autopilot, progress=progress,
+                            sitl_args=sitl_args, signing=signing_from_key_file(signing_key_file))

@@ -303,12 +303,15 @@ def _companion(*args: str) -> list[str]:
 
 
 async def test_cli_simulate_with_mqtt(broker: Broker, tmp_path: Path) -> None:  # noqa: F811
-    """``companion simulate --mqtt``: the same flight and record as without, plus status and events."""
+    """``companion simulate --mqtt``: the same flight and record as without, plus status and events;
+    with MAVLink 2 signing on (the SITL then obeys only signed commands, so the flight proves it)."""
     out = tmp_path / "sim"
+    key = tmp_path / "signing.key"
+    key.write_text("ground-flight-test-passphrase\n")
     async with observing(broker, "ground-5") as obs:
         proc = await asyncio.create_subprocess_exec(
             *_companion("simulate", str(MISSION), "--out", str(out), "--speedup", str(SPEEDUP), "--quiet",
-                        "--no-report", "--mqtt", broker.url, "--vehicle", VEHICLE),
+                        "--no-report", "--mqtt", broker.url, "--vehicle", VEHICLE, "--signing-key-file", str(key)),
             stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
         stdout, stderr = await asyncio.wait_for(proc.communicate(), 100)
         assert proc.returncode == 0, stderr.decode()[-3000:]
