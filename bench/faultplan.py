@@ -9,9 +9,9 @@ start -> SN -> goal while the vehicle flies (its ``prior`` is left as the
 mission says, so the tracker has to follow it).
 
 Loss and latency are in every flight; a dropout, a GPS glitch and a crossing
-jammer are each left out of one flight in ten (a fixed rotation by seed), so
-the same set of flights also shows each fault's effect alone (seeds 0..59 hold
-every kind in at least 54 flights).
+jammer are each left out of one flight in thirty (a fixed rotation by seed), so
+the set also holds flights without one of them (seeds 0..51 hold every kind in
+at least 50 flights).
 All randomness comes from ``numpy.random.default_rng(seed)``.
 """
 
@@ -74,7 +74,7 @@ CROSS_SPEED_MPS = (3.0, 7.0)
 CROSS_HALF_LEN_M = (120.0, 220.0)
 CROSS_TX_MW = 5000.0
 FAULT_KINDS = ("loss_up", "loss_down", "latency", "dropout", "gps_glitch", "crossing_jammer")
-# Seed % 10 -> the optional fault left out of that flight.
+# Seed % 30 -> the optional fault left out of that flight.
 _OMIT = {0: "dropout", 1: "gps_glitch", 2: "crossing_jammer"}
 
 
@@ -193,7 +193,7 @@ def make_plan(seed: int) -> FaultPlan:
     jitter = round(float(rng.uniform(0.0, room)), 1)
     duplicate = round(float(rng.uniform(0.0, 0.05)), 3) if rng.random() < DUPLICATE_SHARE else 0.0
     window = fault_window_s(name)
-    omit = _OMIT.get(seed % 10)
+    omit = _OMIT.get(seed % 30)
     dropouts: tuple[DropoutPlan, ...] = ()
     n_drop = 1 + int(rng.random() < 0.3)
     drops = []

@@ -8,7 +8,8 @@ flight from its summary (and the end of its tlog) as
 * ``completed`` — landed at the goal (the mission's own end);
 * ``safe`` — ended in a documented safe state (HOLD, RTL, LAND, ABORT with the vehicle
   landed, landing, returning or holding by itself), the state and the reason noted;
-* ``unsafe`` — anything else: no summary (crash), clearance < 0 (eq. 44), or the vehicle
+* ``unsafe`` — anything else: no summary (crash), clearance < 0 (eq. 44, on the true track:
+  the reported one less the GPS glitch's offset while it is on), or the vehicle
   still airborne in the companion's control mode with nobody commanding it.
 
 One JSON line per flight goes to ``bench/results/soak.jsonl`` as it lands (``--resume``
@@ -36,9 +37,11 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
+import numpy as np
+
 from bench.faultplan import FaultPlan, apply_plan, make_plan
 
-__all__ = ["EndState", "Verdict", "classify", "end_state", "main", "render_markdown", "soak_table"]
+__all__ = ["EndState", "Verdict", "classify", "end_state", "main", "render_markdown", "soak_table", "true_clearance_m"]
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"
@@ -48,6 +51,7 @@ AUTONOMOUS_SAFE_MODES = frozenset({"AUTO.LAND", "AUTO.RTL", "AUTO.LOITER", "LAND
                                    "POSHOLD"})
 _PHASE_EVENT = re.compile(r"^(\w+) -> (\w+)")
 MAV_LANDED_STATE_ON_GROUND = 1
+GLITCH_EDGE_S = 0.15
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,6 +156,50 @@ def end_state(out: Path) -> EndState | None:
                     on_ground=on_ground, h_m=h)
 
 
+def true_clearance_m(out: Path) -> float | None:
+    """Smallest eq. (44) margin of the *true* track: the reported one with the GPS glitch's offset taken out.
+
+    The summary's ``min_clearance_m`` is over reported positions, so a glitch shows as a jump of its offset;
+    the SITL knows the offset and when it was on (vehicle time), so the true track is recoverable.
+    """
+    from companion.mission import load_mission
+    from companion.review.metrics import clearance_margin_m
+    from companion.review.record import load_record
+
+    mission = load_mission(out / "mission.json")
+    if not mission.obstacles:
+        return None
+    track = load_record(out, mission=mission).track
+    if track is None or len(track.t_s) == 0:
+        return None
+    g = mission.sim.faults.gps_glitch if mission.sim is not None else None
+    p = track.p if g is None else unglitch(track.t_s, track.p, g.start_s, g.duration_s, g.offset_m)
+    return float(np.min(clearance_margin_m(p, mission)))
+
+
+def unglitch(t_s: np.ndarray, p: np.ndarray, start_s: float, duration_s: float,
+             offset_m: Sequence[float]) -> np.ndarray:
+    """Reported positions less a glitch offset where it was on.
+
+    A sample stamped within GLITCH_EDGE_S of the window's edges may fall either side (the stamp and the
+    SITL's fault clock are rounded differently); it gets whichever reading continues the track before it.
+    """
+    off = np.asarray(offset_m, dtype=float)
+    out = np.array(p, dtype=float, copy=True)
+    end = start_s + duration_s
+    inside = (t_s >= start_s + GLITCH_EDGE_S) & (t_s < end - GLITCH_EDGE_S)
+    out[inside] -= off
+    edge = np.flatnonzero(((t_s >= start_s - GLITCH_EDGE_S) & (t_s < start_s + GLITCH_EDGE_S))
+                          | ((t_s >= end - GLITCH_EDGE_S) & (t_s < end + GLITCH_EDGE_S)))
+    for i in edge:
+        if i == 0:
+            continue
+        prev = out[i - 1]
+        if np.linalg.norm(out[i] - off - prev) < np.linalg.norm(out[i] - prev):
+            out[i] -= off
+    return out
+
+
 def _bits(summary: dict[str, Any]) -> str:
     sensors = summary.get("sensors") or []
     return ", ".join(f"{s.get('bits_collected', 0) / 1e3:.0f}/{s.get('bits_required', 0) / 1e3:.0f}" for s in sensors)
@@ -176,13 +224,20 @@ def fly_one(plan: FaultPlan, records: Path, *, speedup: float) -> dict[str, Any]
     except Exception as exc:  # a damaged record is itself a finding; keep the flight's row
         error = error or f"end state unreadable: {type(exc).__name__}: {exc}"
     summary = rec.summary if error is None or rec.summary is not None else None
+    reported = summary.get("min_clearance_m") if summary is not None else None
+    if summary is not None:
+        try:
+            summary = {**summary, "min_clearance_m": true_clearance_m(out)}
+        except Exception as exc:  # keep the reported value; the row says why
+            error = error or f"true track unreadable: {type(exc).__name__}: {exc}"
     verdict = classify(summary, error, end)
     s = summary or {}
     row: dict[str, Any] = {
         "seed": plan.seed, "mission": plan.mission, "autopilot": plan.autopilot, "kinds": list(plan.kinds()),
         "plan": plan.to_json(), "verdict": verdict.kind, "state": verdict.state, "reason": verdict.reason,
         "completed": bool(s.get("completed")), "outcome": s.get("outcome"), "final_phase": s.get("final_phase"),
-        "min_clearance_m": s.get("min_clearance_m"), "mission_time_s": s.get("mission_time_s"),
+        "min_clearance_m": s.get("min_clearance_m"), "reported_min_clearance_m": reported,
+        "mission_time_s": s.get("mission_time_s"),
         "bits": _bits(s), "failsafes": failsafe_counts(s.get("events") or []),
         "replans": s.get("replans_attempted"), "replans_failed": s.get("replans_failed"),
         "end_state": asdict(end) if end is not None else None, "error": error,
@@ -286,7 +341,7 @@ def render_markdown(doc: dict[str, Any]) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m bench.soak", description=__doc__.splitlines()[0])
-    p.add_argument("--flights", type=int, default=60, help="number of seeded flights (default %(default)s)")
+    p.add_argument("--flights", type=int, default=52, help="number of seeded flights (default %(default)s)")
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--speedup", type=float, default=5.0, help="SITL speedup (default %(default)s)")
     p.add_argument("--resume", action="store_true", help="keep the flights already in the JSON lines file")

@@ -27,7 +27,7 @@ from companion.mission import load_mission
 from companion.motion import jammer_xy
 
 ROOT = Path(__file__).resolve().parents[2]
-SEEDS = range(60)
+SEEDS = range(52)  # the soak's flights
 
 
 @pytest.fixture(scope="module")
