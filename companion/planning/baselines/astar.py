@@ -27,9 +27,12 @@ initial path differs.
   first leg starts with the along-track component of the current velocity.
   At the SN (its projection at flight height, or the nearest free cell inside
   its corridor when that is blocked) the path hovers for
-  ceil((1 + DWELL_MARGIN) Q / (r δ)) slots, r the expected rate (11) there with
-  every jammer at the worst point of its uncertainty disc; those slots (and the
-  arrival slot) are the SN's ``dwell`` slots.
+  ceil((1 + DWELL_MARGIN) Q' / (r δ)) slots (at least one), r the expected
+  rate (11) there with every jammer at the worst point of its uncertainty disc
+  and Q' the data still missing after the leg slots into and out of the SN
+  that lie inside its corridor (they collect at >= r_th, counted at the same
+  worst-case rate). Those leg slots and the hover slots are the SN's
+  ``dwell`` slots, so the SCA's data rows see all of them.
 
 No path (the goal or an SN enclosed by obstacles) raises
 :class:`~companion.errors.PlanningError`.
@@ -64,6 +67,8 @@ MIN_CELL_M = 2.0
 PLAN_MARGIN_M = 0.5
 # Hover slots at the SN are sized for this much more than the data still required.
 DWELL_MARGIN = 0.1
+# Slots closer than this to the flight height count as at the corridor height (m).
+AT_HEIGHT_TOL_M = 1.0
 # Expansions before A* gives up (a safety net: the grid has at most MAX_CELLS · a few cells).
 MAX_EXPANSIONS = 400_000
 
@@ -301,42 +306,56 @@ def build_astar_initial_path(
     # Obstacles are blocked at the lowest height any leg flies at (conservative for climbs and descents).
     grid = grid_for(mission, min(h, float(p0[2]), float(goal[2])), extra_xy=[p0[:2], goal[:2]])
 
-    points: list[FloatArray] = [p0[None, :]]
-    owner: list[int] = [-1]
+    # Legs first (rest to rest, so they do not depend on the hovers): cur -> SN ... -> goal.
+    legs: list[FloatArray] = []
+    hovers: list[FloatArray] = []
     cur = p0.copy()
-    v_start: float | None = None  # along-track speed at the first leg's start (set from its direction)
-    for k in order:
+    for i, k in enumerate(order):
         cor = corridors[k]
         assert isinstance(cor, Corridor)
         hover_xy, hover_cell = _hover_point(grid, cor, channel.sensor_pos[k, :2].astype(float))
         poly = planned_path_xy(grid, cur[:2], hover_xy, hover_cell)
-        v0 = _along_track(state.v, poly) if v_start is None else 0.0
-        v_start = v0
-        leg = _timed_leg(poly, float(cur[2]), h, slot, v_max, a_max, v0)
-        if leg.shape[0]:
-            points.append(leg)
-            owner.extend([-1] * leg.shape[0])
-        hover = np.array([hover_xy[0], hover_xy[1], h])
-        if len(owner) > 1:
-            owner[-1] = k  # the arrival slot collects too (slot 0 is the current state)
-        n_hover = _hover_slots(channel, k, hover, jam, radius, float(bits[k]), slot)
-        points.append(np.repeat(hover[None, :], n_hover, axis=0))
-        owner.extend([k] * n_hover)
-        cur = hover
+        v0 = _along_track(state.v, poly) if i == 0 else 0.0
+        legs.append(_timed_leg(poly, float(cur[2]), h, slot, v_max, a_max, v0))
+        cur = np.array([hover_xy[0], hover_xy[1], h])
+        hovers.append(cur)
     poly = planned_path_xy(grid, cur[:2], goal[:2])
-    v0 = _along_track(state.v, poly) if v_start is None else 0.0
-    leg = _timed_leg(poly, float(cur[2]), float(goal[2]), slot, v_max, a_max, v0)
-    if leg.shape[0]:
+    v0 = _along_track(state.v, poly) if not order else 0.0
+    legs.append(_timed_leg(poly, float(cur[2]), float(goal[2]), slot, v_max, a_max, v0))
+
+    # Every leg slot inside an SN's corridor collects (>= r_th there, worst case); the hover makes up the rest.
+    points: list[FloatArray] = [p0[None, :]]
+    owner: list[int] = [-1]
+    collects: list[NDArray[np.bool_]] = [np.zeros(n_sn, dtype=bool)]
+    for i, leg in enumerate(legs):
+        flags = np.zeros((leg.shape[0], n_sn), dtype=bool)
+        for k in order:
+            cor = corridors[k]
+            assert isinstance(cor, Corridor)
+            flags[:, k] = cor.contains(leg[:, :2]) & (np.abs(leg[:, 2] - h) < AT_HEIGHT_TOL_M)
         points.append(leg)
         owner.extend([-1] * leg.shape[0])
+        collects.extend(list(flags))
+        if i < len(order):
+            k = order[i]
+            near = np.concatenate([flags[:, k], _inside(corridors[k], legs[i + 1], h)])
+            along = np.vstack([leg, legs[i + 1]])[near]
+            got = _worst_bits(channel, k, along, jam, radius, slot)
+            n_hover = _hover_slots(channel, k, hovers[i], jam, radius, max(float(bits[k]) - got, 0.0), slot)
+            points.append(np.repeat(hovers[i][None, :], n_hover, axis=0))
+            owner.extend([k] * n_hover)
+            collects.extend([np.zeros(n_sn, dtype=bool)] * n_hover)
     pts = np.vstack(points)
     if not np.allclose(pts[-1], goal):
         pts = np.vstack([pts, goal[None, :]])
         owner.append(-1)
+        collects.append(np.zeros(n_sn, dtype=bool))
     dwell = np.zeros((n_sn, pts.shape[0]), dtype=bool)
     own = np.asarray(owner)
+    leg_collect = np.asarray(collects).T
     for k in served:
-        dwell[k] = own == k
+        dwell[k] = (own == k) | leg_collect[k]
+    dwell[:, 0] = False  # slot 0 is the current state
     return InitialPath(
         t0_s=float(state.t_s), slot_s=slot, positions=pts, dwell=dwell, order=tuple(order), corridors=corridors
     )
@@ -351,10 +370,25 @@ def _along_track(v: FloatArray, poly: FloatArray) -> float:
     return max(float(np.dot(np.asarray(v, dtype=float)[:2], d) / n), 0.0) if n > 1e-9 else 0.0
 
 
+def _inside(corridor: Corridor | Unservable, pts: FloatArray, h: float) -> NDArray[np.bool_]:
+    if not isinstance(corridor, Corridor) or pts.shape[0] == 0:
+        return np.zeros(pts.shape[0], dtype=bool)
+    return np.asarray(corridor.contains(pts[:, :2]) & (np.abs(pts[:, 2] - h) < AT_HEIGHT_TOL_M), dtype=bool)
+
+
+def _worst_bits(channel: Channel, k: int, pts: FloatArray, jam: FloatArray, radius: FloatArray,
+                slot_s: float) -> float:
+    """Bits SN k delivers over the slots ``pts`` at the worst-case effective rate (11), (26i)-(26j)."""
+    if pts.shape[0] == 0:
+        return 0.0
+    worst = worst_case_jammers(pts, jam, radius) if jam.shape[0] else np.zeros((pts.shape[0], 0, 3))
+    return float(np.sum(channel.effective_rate_bps(pts, k, worst))) * slot_s
+
+
 def _hover_slots(channel: Channel, k: int, p: FloatArray, jam: FloatArray, radius: FloatArray, bits: float,
                  slot_s: float) -> int:
     """Slots at ``p`` that deliver ``bits`` (+ DWELL_MARGIN) at the worst-case expected rate there (>= r_th)."""
     worst = worst_case_jammers(p[None, :], jam, radius)[0] if jam.shape[0] else np.zeros((0, 3))
     rate = float(channel.rate_bps(p[None, :], k, worst)[0])
     rate = max(rate, channel.min_rate_bps) if rate >= channel.min_rate_bps else channel.min_rate_bps
-    return max(math.ceil((1.0 + DWELL_MARGIN) * bits / (rate * slot_s) - 1e-9), 1)
+    return max(math.ceil((1.0 + DWELL_MARGIN) * bits / (rate * slot_s) - 1e-9), 1)  # >= 1: the arrival slot
