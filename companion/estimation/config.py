@@ -30,6 +30,11 @@ class TrackerConfig:
       ``reseed_sigma_m``: a model with no weight left is restarted from the other one
       once that one's position 1-sigma is below this.
 
+    * ``turn_model`` -- a third, coordinated-turn hypothesis (:mod:`companion.estimation.turn`)
+      for circling jammers, with its own small white acceleration ``turn_accel_psd_m2ps3``,
+      a random walk of the turn rate ``turn_rate_psd_rad2ps3`` (rad²/s³) and a prior
+      1-sigma ``turn_rate_sigma_rps`` on it (0.3 rad/s: a 10 m/s jammer on a 33 m circle).
+
     Initialisation:
 
     * ``prior_sigma_m`` -- 1-sigma of a mission ``prior`` position (large: a prior
@@ -86,6 +91,10 @@ class TrackerConfig:
     log_odds_max: float = 7.0
     reseed_sigma_m: float = 10.0
     static_walk_m2ps: float = 0.01
+    turn_model: bool = True
+    turn_accel_psd_m2ps3: float = 0.05
+    turn_rate_psd_rad2ps3: float = 1e-4
+    turn_rate_sigma_rps: float = 0.3
     prior_sigma_m: float = 100.0
     max_range_m: float = 5000.0
     min_range_m: float = 1.0
@@ -124,6 +133,7 @@ class TrackerConfig:
     def __post_init__(self) -> None:
         positive = (
             "accel_psd_m2ps3", "speed_max_mps", "log_odds_max", "reseed_sigma_m", "static_walk_m2ps",
+            "turn_accel_psd_m2ps3", "turn_rate_psd_rad2ps3", "turn_rate_sigma_rps",
             "prior_sigma_m", "max_range_m", "min_range_m", "tri_min_interval_s", "tri_window_s",
             "tri_min_angle_deg", "tri_max_sigma_m", "tri_max_rel_sigma", "gate_nis", "reacquire_inflation",
             "max_predict_s", "stddev_min_deg", "stddev_max_deg", "bearing_abs_max_deg", "power_sigma_db",

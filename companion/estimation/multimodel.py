@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.estimation.ekf import BearingEkf, Innovation
+from companion.estimation.turn import TurnEkf
 
 __all__ = ["MultiModelFilter", "Outcome"]
 
@@ -37,17 +38,30 @@ Outcome = Literal["accepted", "gated", "degenerate"]
 
 
 class MultiModelFilter:
-    """Static (index 0) and moving (index 1) hypotheses of one jammer; mutated in place."""
+    """Static (index 0), moving (1) and, optionally, turning (2) hypotheses of one jammer; mutated in place.
 
-    __slots__ = ("_misfit", "_reseed_speed_var", "models", "mu", "t_s")
+    The moving hypotheses share the prior weight ``1 - static_prob``. With a ``turn``
+    model (:class:`~companion.estimation.turn.TurnEkf`) a circling jammer is explained
+    without process noise; :meth:`combined` mixes the models' (x, y, vx, vy) parts.
+    """
 
-    def __init__(self, x: FloatArray, p: FloatArray, t_s: float, *, static_prob: float, speed_max_mps: float) -> None:
-        self.models = (BearingEkf(x, p, t_s, static=True), BearingEkf(x, p, t_s, static=False))
-        self.mu = np.array([static_prob, 1.0 - static_prob])
+    __slots__ = ("_misfit", "_reseed_speed_var", "log_w", "models", "mu", "t_s")
+
+    def __init__(self, x: FloatArray, p: FloatArray, t_s: float, *, static_prob: float, speed_max_mps: float,
+                 turn: TurnEkf | None = None) -> None:  # fmt: skip
+        models: list[BearingEkf] = [BearingEkf(x, p, t_s, static=True), BearingEkf(x, p, t_s, static=False)]
+        if turn is not None:
+            turn.t_s = float(t_s)
+            turn.reset(x, p)
+            models.append(turn)
+        self.models = tuple(models)
+        n_moving = len(models) - 1
+        self.mu = np.array([static_prob] + [(1.0 - static_prob) / n_moving] * n_moving)
+        self.log_w = np.log(self.mu)
         self.t_s = float(t_s)
         # A moving model restarted from a static one: it may be starting to move at any speed.
         self._reseed_speed_var = (0.5 * speed_max_mps) ** 2
-        self._misfit = [0, 0]  # consecutive measurements outside each model's own gate
+        self._misfit = [0] * len(models)  # consecutive measurements outside each model's own gate
 
     def predict_to(self, t_s: float, q: float, q_static: float) -> None:
         for m in self.models:
@@ -68,35 +82,38 @@ class MultiModelFilter:
             return "gated"
         # Robust likelihood: a bearing outside one model's gate counts as no worse than the
         # gate (outliers exist), and is not fused into that model.
-        log_like = [-0.5 * min(nis, gate_nis) - 0.5 * math.log(s) for nis, s in stats]
+        log_like = np.array([-0.5 * min(nis, gate_nis) - 0.5 * math.log(s) for nis, s in stats])
         for j, (m, inn) in enumerate(zip(self.models, inns, strict=True)):
             if stats[j][0] <= gate_nis:
                 m.apply(inn)
                 self._misfit[j] = 0
             else:
                 self._misfit[j] += 1
-        odds = math.log(self.mu[0] / self.mu[1]) + log_like[0] - log_like[1]
-        odds = min(max(odds, -log_odds_max), log_odds_max)
-        mu0 = 1.0 / (1.0 + math.exp(-odds))
-        self.mu = np.array([mu0, 1.0 - mu0])
-        for j in (0, 1):
-            if self._misfit[j] >= reseed_after_n:
-                self._reseed(loser=j)
-        if abs(odds) >= log_odds_max:
-            # A confident winner re-seeds a model that has lost all weight, so the loser
-            # stays ready to take over instead of wandering off (it would drag the mixture).
-            winner = 0 if odds > 0 else 1
-            pos = self.models[winner].p[0:2, 0:2]
-            if float(np.max(np.linalg.eigvalsh(pos))) <= reseed_sigma_m**2:
-                self._reseed(loser=1 - winner)
+        # Log-weights relative to the best, clipped: no model falls further than e^-log_odds_max
+        # behind, so the bank can switch within a few updates when the jammer starts or stops.
+        lw = self.log_w + log_like
+        lw = np.maximum(lw - lw.max(), -log_odds_max)
+        self.log_w = lw
+        w = np.exp(lw)
+        self.mu = w / w.sum()
+        best = int(np.argmax(lw))
+        for j in range(len(self.models)):
+            if j != best and self._misfit[j] >= reseed_after_n:
+                self._reseed(loser=j, winner=best)
+        pos = self.models[best].p[0:2, 0:2]
+        if float(np.max(np.linalg.eigvalsh(pos))) <= reseed_sigma_m**2:
+            # A confident winner re-seeds the models that have lost all weight, so they stay
+            # ready to take over instead of wandering off (they would drag the mixture).
+            for lost in np.nonzero(lw <= -log_odds_max)[0].tolist():
+                self._reseed(loser=lost, winner=best)
         return "accepted"
 
-    def _reseed(self, loser: int) -> None:
-        """Restart the losing model from the winner (its position; the moving model adds velocity doubt)."""
-        win = self.models[1 - loser]
-        x = win.x.copy()
-        p = win.p.copy()
-        if loser == 1:
+    def _reseed(self, loser: int, winner: int) -> None:
+        """Restart the losing model from the winner (its position; from a static winner, velocity doubt)."""
+        win = self.models[winner]
+        x = win.x[:4].copy()
+        p = win.p[:4, :4].copy()
+        if winner == 0 and loser != 0:
             p[2:4, :] = 0.0
             p[:, 2:4] = 0.0
             p[2, 2] = p[3, 3] = self._reseed_speed_var
@@ -104,13 +121,15 @@ class MultiModelFilter:
         self._misfit[loser] = 0
 
     def combined(self, dt_s: float = 0.0, q: float = 0.0, q_static: float = 0.0) -> tuple[FloatArray, FloatArray]:
-        """Moment-matched mean and covariance, optionally predicted ``dt_s`` ahead."""
+        """Moment-matched mean and covariance of (x, y, vx, vy), optionally predicted ``dt_s`` ahead."""
         preds = [m.predicted(dt_s, q, q_static) if dt_s > 0 else (m.x, m.p) for m in self.models]
-        x = self.mu[0] * preds[0][0] + self.mu[1] * preds[1][0]
+        x = np.zeros(4)
+        for mu_i, (xi, _) in zip(self.mu, preds, strict=True):
+            x += mu_i * xi[:4]
         p = np.zeros((4, 4))
         for mu_i, (xi, pi) in zip(self.mu, preds, strict=True):
-            d = xi - x
-            p += mu_i * (pi + np.outer(d, d))
+            d = xi[:4] - x
+            p += mu_i * (pi[:4, :4] + np.outer(d, d))
         return x, 0.5 * (p + p.T)
 
     def is_finite(self) -> bool:
@@ -118,7 +137,8 @@ class MultiModelFilter:
         return all(math.isfinite(float(m.x.sum()) + float(m.p.sum())) for m in self.models)
 
     def limit_speed(self, speed_max_mps: float) -> None:
-        self.models[1].limit_speed(speed_max_mps)
+        for m in self.models[1:]:
+            m.limit_speed(speed_max_mps)
 
     def inflate(self, factor: float, pos_sigma_max_m: float, speed_max_mps: float) -> None:
         for m in self.models:
@@ -132,7 +152,9 @@ class MultiModelFilter:
         p0 = np.diag([pos_var, pos_var, speed_max_mps**2, speed_max_mps**2])
         for m in self.models:
             m.reset(x0, p0)
-        self.mu = np.array([static_prob, 1.0 - static_prob])
+        n_moving = len(self.models) - 1
+        self.mu = np.array([static_prob] + [(1.0 - static_prob) / n_moving] * n_moving)
+        self.log_w = np.log(self.mu)
 
     def set_time(self, t_s: float) -> None:
         self.t_s = float(t_s)

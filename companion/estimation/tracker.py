@@ -45,6 +45,7 @@ from companion.estimation.config import TrackerConfig
 from companion.estimation.ekf import bearing_innovation, elevation_innovation, power_innovation
 from companion.estimation.multimodel import MultiModelFilter
 from companion.estimation.triangulation import Fix, triangulate
+from companion.estimation.turn import TurnEkf
 from companion.mission import MAX_COORD_M, Mission
 from companion.planning.types import JammerEstimate
 
@@ -307,7 +308,7 @@ class JammerTracker:
             return
         x0 = np.array([track.prior[0], track.prior[1], 0.0, 0.0])
         p0 = np.diag([cfg.prior_sigma_m**2] * 2 + [cfg.speed_max_mps**2] * 2)
-        track.ekf = MultiModelFilter(x0, p0, t, static_prob=cfg.static_prob, speed_max_mps=cfg.speed_max_mps)
+        track.ekf = self._bank(x0, p0, t)
 
     def _time_ok(self, track: _Track, t: float) -> bool:
         """Order, rate and jump checks on one jammer's time stamps; re-bases on a confirmed new clock."""
@@ -400,6 +401,14 @@ class JammerTracker:
             c["reacquired"] += 1
         return False
 
+    def _bank(self, x0: FloatArray, p0: FloatArray, t: float) -> MultiModelFilter:
+        cfg = self.config
+        turn = None
+        if cfg.turn_model:
+            turn = TurnEkf(x0, p0, t, q_turn=cfg.turn_accel_psd_m2ps3, q_omega=cfg.turn_rate_psd_rad2ps3,
+                           omega_sigma_rps=cfg.turn_rate_sigma_rps)  # fmt: skip
+        return MultiModelFilter(x0, p0, t, static_prob=cfg.static_prob, speed_max_mps=cfg.speed_max_mps, turn=turn)
+
     def _power_sigma_db(self, ekf: MultiModelFilter, track: _Track, power_dbm: float, xyh: FloatArray) -> float:
         """The power measurement's 1-sigma, learnt from the innovations (Sage-Husa, Mehra 1970).
 
@@ -462,7 +471,7 @@ class JammerTracker:
         p0[0:2, 0:2] = result.cov
         p0[2, 2] = p0[3, 3] = cfg.speed_max_mps**2
         x0 = np.array([result.position[0], result.position[1], 0.0, 0.0])
-        track.ekf = MultiModelFilter(x0, p0, t, static_prob=cfg.static_prob, speed_max_mps=cfg.speed_max_mps)
+        track.ekf = self._bank(x0, p0, t)
         track.triangulated = True
         track.clear_ring()
         self._counts["triangulated"] += 1

@@ -216,7 +216,8 @@ def test_radius_contains_the_truth_in_95_percent_of_a_monte_carlo_run() -> None:
 
 def test_radius_grows_with_the_prediction_horizon() -> None:
     m = _mission("paper-dynamic-jamming")
-    f = _fly(m, 7, duration_s=20.0)
+    # Without the turn hypothesis the prediction is exactly constant-velocity (checked below).
+    f = _fly(m, 7, duration_s=20.0, tracker=JammerTracker(m, config=TrackerConfig(turn_model=False)))
     now = f.tracker.estimate(0, 20.0)
     later = f.tracker.estimate(0, 20.0, horizon_s=10.0)
     assert later.radius_m > now.radius_m
@@ -650,3 +651,26 @@ def test_a_precise_power_sensor_is_trusted_and_shrinks_the_range_error() -> None
     last = slice(-30, None)
     assert float(np.median(learnt.errors[last])) < 0.7 * float(np.median(fixed.errors[last]))
     assert float(np.mean(learnt.inside[last])) >= 0.9
+
+
+def test_the_turn_hypothesis_follows_a_circling_jammer() -> None:
+    """The paper's circling jammer (j2): with the coordinated-turn model the bank puts its weight on it,
+    and both the filtered and the 5 s-ahead estimates are closer to the truth than without it."""
+    m = _mission("paper-dynamic-jamming")
+    truth = JammerTruth(m)
+    errs: dict[bool, tuple[float, float]] = {}
+    for turn in (False, True):
+        now_e, ahead_e = [], []
+        for seed in (1, 2, 3):
+            trk = JammerTracker(m, config=TrackerConfig(turn_model=turn))
+            f = _fly(m, seed, duration_s=90.0, power=True, power_fading=False, tracker=trk)
+            now_e.append(float(np.median(f.errors[-30:, 1])))
+            est = trk.estimate(1, 95.0)
+            ahead_e.append(float(np.hypot(*(est.position - truth.position_xy(95.0)[1]))))
+            if turn:
+                ekf = trk._tracks[1].ekf
+                assert ekf is not None and len(ekf.models) == 3
+                assert float(ekf.mu[2]) > 0.5, ekf.mu  # the circle is explained by the turn model
+        errs[turn] = (float(np.mean(now_e)), float(np.mean(ahead_e)))
+    assert errs[True][0] < 0.8 * errs[False][0], errs
+    assert errs[True][1] < errs[False][1], errs
