@@ -94,10 +94,12 @@ class SolverCache:
         if solver is None:
             solver = CondensedWithFallback(problem, self)
             self.condensed_builds += 1
-            if self._condensed:
-                # A horizon one slot shorter than the last (the end of a receding flight): its
-                # active set still describes the slots both have.
-                solver.condensed.inherit(next(reversed(self._condensed.values())).condensed)
+            last = next(reversed(self._condensed.values())).condensed if self._condensed else None
+            if last is not None and t_s is not None and last.t_s is not None and t_s > last.t_s:
+                # A later start with a shorter horizon (the end of a receding flight): the last
+                # active set, shifted, still describes the slots both have. (Not for another
+                # horizon at the same start: its slots are a resampled path.)
+                solver.condensed.inherit(last)
         self._condensed[key] = solver  # most recently used last
         while len(self._condensed) > self.MAX_STRUCTURES:
             del self._condensed[next(iter(self._condensed))]

@@ -128,63 +128,98 @@ class _Catalogue:
         return np.where((self.kind == OBS_XY) | (self.kind == OBS_Z), self.slot, self.index)
 
 
-def _catalogue(problem: ScaProblem, lin: Linearization) -> _Catalogue:
-    n, k_sn = problem.n_slots, problem.n_sensors
-    inner = np.arange(1, n)
-    m1 = n - 1
-    kinds: list[IntArray] = []
-    states: list[IntArray] = []
-    slots: list[IntArray] = []
-    idxs: list[IntArray] = []
-    coefs: list[FloatArray] = []
-    slacks: list[IntArray] = []
-    lows: list[FloatArray] = []
-    ups: list[FloatArray] = []
+_RowArrays = tuple[IntArray, IntArray, IntArray, IntArray, FloatArray, IntArray, FloatArray, FloatArray]
+
+
+class _RowList:
+    """Accumulates catalogue rows group by group (see :class:`_Catalogue`)."""
+
+    def __init__(self) -> None:
+        self.parts: list[
+            tuple[IntArray, IntArray, IntArray, IntArray, FloatArray, IntArray, FloatArray, FloatArray]
+        ] = []
 
     def add(
+        self,
         kind: int,
         state: int,
         slot: IntArray,
-        index: IntArray,
+        index: IntArray | int,
         coef: FloatArray,
         slack: IntArray | int,
         lo: FloatArray | float,
         up: FloatArray | float,
     ) -> None:
         r = slot.size
-        kinds.append(np.full(r, kind, dtype=np.int64))
-        states.append(np.full(r, state, dtype=np.int64))
-        slots.append(slot.astype(np.int64))
-        idxs.append(np.broadcast_to(np.asarray(index, dtype=np.int64), (r,)))
-        coefs.append(np.broadcast_to(coef, (r, 3)))
-        slacks.append(np.broadcast_to(np.asarray(slack, dtype=np.int64), (r,)))
-        lows.append(np.broadcast_to(np.asarray(lo, dtype=float), (r,)))
-        ups.append(np.broadcast_to(np.asarray(up, dtype=float), (r,)))
+        self.parts.append(
+            (
+                np.full(r, kind, dtype=np.int64),
+                np.full(r, state, dtype=np.int64),
+                slot.astype(np.int64),
+                np.broadcast_to(np.asarray(index, dtype=np.int64), (r,)),
+                np.broadcast_to(coef, (r, 3)),
+                np.broadcast_to(np.asarray(slack, dtype=np.int64), (r,)),
+                np.broadcast_to(np.asarray(lo, dtype=float), (r,)),
+                np.broadcast_to(np.asarray(up, dtype=float), (r,)),
+            )
+        )
 
-    # (26h) end state at slot N.
-    eye = np.eye(3)
-    end = (problem.goal, problem.v_end, problem.a_end)
-    for q in (P_STATE, V_STATE, A_STATE):
-        add(EQ, q, np.full(3, n), 3 * q + np.arange(3), eye, -1, end[q], end[q])
-    # (26d)/(26e): facets of the horizontal polygon, two-sided, slots 1..N-1.
+    def arrays(self) -> _RowArrays:
+        cols = list(zip(*self.parts, strict=True))
+        kind, state, slot, index, coef, slack, lo, up = (np.concatenate(c) for c in cols)
+        return kind, state, slot, index, coef, slack, lo, up
+
+
+def _static_rows(problem: ScaProblem) -> _RowList:
+    """The rows fixed by the vehicle limits: polytope (26d)/(26e), v_z, a_z, heights (26f)."""
+    n = problem.n_slots
+    inner = np.arange(1, n)
+    m1 = n - 1
+    rows = _RowList()
     c = problem.facet_normals
     f2 = c.shape[0]
     c3 = np.column_stack([c, np.zeros(f2)])
     for kind, q, lim in ((VEL, V_STATE, problem.v_h_lim), (ACC, A_STATE, problem.a_h_lim)):
-        add(kind, q, np.tile(inner, f2), np.repeat(np.arange(f2), m1), np.repeat(c3, m1, axis=0), -1, -lim, lim)
-    ez = eye[2]
-    add(VZ, V_STATE, inner, np.zeros(m1, dtype=np.int64), ez, -1, -problem.v_z_lim, problem.v_z_lim)
-    add(AZ, A_STATE, inner, np.zeros(m1, dtype=np.int64), ez, -1, -problem.a_z_lim, problem.a_z_lim)
-    add(HGT, P_STATE, inner, np.zeros(m1, dtype=np.int64), ez, -1, problem.h_min, problem.h_max)
+        rows.add(kind, q, np.tile(inner, f2), np.repeat(np.arange(f2), m1), np.repeat(c3, m1, axis=0), -1, -lim, lim)
+    ez = np.array([0.0, 0.0, 1.0])
+    rows.add(VZ, V_STATE, inner, 0, ez, -1, -problem.v_z_lim, problem.v_z_lim)
+    rows.add(AZ, A_STATE, inner, 0, ez, -1, -problem.a_z_lim, problem.a_z_lim)
+    rows.add(HGT, P_STATE, inner, 0, ez, -1, problem.h_min, problem.h_max)
+    static = _RowList()
+    static.parts = [rows.arrays()]
+    return static
+
+
+def _limits_key(problem: ScaProblem) -> tuple[float, ...]:
+    return (
+        problem.v_h_lim,
+        problem.a_h_lim,
+        problem.v_z_lim,
+        problem.a_z_lim,
+        problem.h_min,
+        problem.h_max,
+        *problem.facet_normals.reshape(-1).tolist(),
+    )
+
+
+def _catalogue(problem: ScaProblem, lin: Linearization, static: _RowList) -> _Catalogue:
+    n, k_sn = problem.n_slots, problem.n_sensors
+    rows = _RowList()
+    rows.parts = list(static.parts)
+    # (26h) end state at slot N.
+    eye = np.eye(3)
+    end = (problem.goal, problem.v_end, problem.a_end)
+    for q in (P_STATE, V_STATE, A_STATE):
+        rows.add(EQ, q, np.full(3, n), 3 * q + np.arange(3), eye, -1, end[q], end[q])
     # Obstacles (46)/(49): rows that can bind (on, λ = 0, not pruned), slots 1..N-1, slack s_n.
     lb_xy, lb_z = lin.obstacle_rows(problem)
     on_xy = np.isfinite(lb_xy) & (lin.lam_xy < 0.5)
     on_z = np.isfinite(lb_z) & (lin.lam_z < 0.5)
     rn, rm = np.nonzero(on_xy[1:n])
     nrm = lin.obs_normal[1:n][rn, rm]
-    add(OBS_XY, P_STATE, rn + 1, rm, np.column_stack([nrm, np.zeros(rn.size)]), rn, lb_xy[1:n][rn, rm], BIG)
+    rows.add(OBS_XY, P_STATE, rn + 1, rm, np.column_stack([nrm, np.zeros(rn.size)]), rn, lb_xy[1:n][rn, rm], BIG)
     rn, rm = np.nonzero(on_z[1:n])
-    add(OBS_Z, P_STATE, rn + 1, rm, ez, rn, lb_z[1:n][rn, rm], BIG)
+    rows.add(OBS_Z, P_STATE, rn + 1, rm, eye[2], rn, lb_z[1:n][rn, rm], BIG)
     slack_lower = np.zeros(n + 2 * k_sn)
     need_n = np.concatenate(
         [lb_xy[n][on_xy[n]] - lin.obs_normal[n][on_xy[n]] @ end[0][:2], lb_z[n][on_z[n]] - end[0][2]]
@@ -193,21 +228,22 @@ def _catalogue(problem: ScaProblem, lin: Linearization) -> _Catalogue:
     # (41) rate rows on the κ-slots 1..N-1, slack σ_k; slot N's rows are constants.
     lb_rate = lin.rate_rows(problem)
     rk, rn = np.nonzero(np.isfinite(lb_rate[:, 1:n]))
-    add(RATE, P_STATE, rn + 1, rk, lin.rate_grad[:, 1:n][rk, rn], n + rk, lb_rate[:, 1:n][rk, rn], BIG)
+    rows.add(RATE, P_STATE, rn + 1, rk, lin.rate_grad[:, 1:n][rk, rn], n + rk, lb_rate[:, 1:n][rk, rn], BIG)
     end_rate = lb_rate[:, n] - lin.rate_grad[:, n] @ end[0]
     slack_lower[n : n + k_sn] = np.maximum(np.where(np.isfinite(end_rate), end_rate, 0.0), 0.0)
     # (42) data rows.
     coef, lb_data = lin.data_rows(problem)
     ks = np.nonzero(np.isfinite(lb_data))[0]
+    kind, state, slot, index, cf, slack, lo, up = rows.arrays()
     return _Catalogue(
-        kind=np.concatenate(kinds),
-        state=np.concatenate(states),
-        slot=np.concatenate(slots),
-        index=np.concatenate(idxs),
-        coef=np.concatenate(coefs),
-        slack=np.concatenate(slacks),
-        lower=np.concatenate(lows),
-        upper=np.concatenate(ups),
+        kind=kind,
+        state=state,
+        slot=slot,
+        index=index,
+        coef=cf,
+        slack=slack,
+        lower=lo,
+        upper=up,
         data_coef=coef[ks, 1:],
         data_sn=ks.astype(np.int64),
         data_lower=lb_data[ks],
@@ -232,8 +268,11 @@ class CondensedSubproblemSolver:
         self.slot_s = problem.slot_s
         mm = motion_matrices(problem.n_slots, problem.slot_s)
         self.T = np.stack([mm.T_p, mm.T_v, mm.T_a])  # (3, N, N): p, v, a
-        self._TvTv = mm.T_v.T @ mm.T_v
-        self._TaTa = mm.T_a.T @ mm.T_a
+        with _one_blas_thread():
+            self._TvTv = mm.T_v.T @ mm.T_v
+            self._TaTa = mm.T_a.T @ mm.T_a
+        self._static: tuple[tuple[float, ...], _RowList] | None = None  # rows fixed by the limits
+        self._eye: FloatArray = np.eye(0)  # DAQP's Hessian (the identity in y)
         self._active = np.zeros(0, dtype=np.int64)  # codes of the rows active at the last solution
         self._active_upper = np.zeros(0, dtype=np.int64)  # ... of those, at their upper bound
         self.t_s: float | None = None  # start time of the last solve (see ``align``)
@@ -313,7 +352,10 @@ class CondensedSubproblemSolver:
             + tp.T @ (prox[:, None] * (off[0] - lin.p_ref[1:]))
         )
         f_jerk = (r_inv.T @ g).T.reshape(-1)  # R⁻ᵀ f, axis-major
-        cat = _catalogue(problem, lin)
+        key = _limits_key(problem)
+        if self._static is None or self._static[0] != key:
+            self._static = (key, _static_rows(problem))
+        cat = _catalogue(problem, lin, self._static[1])
         pivot = float(np.min(np.diag(h_blk)))
         y = None
         iters = 0
@@ -382,6 +424,7 @@ class CondensedSubproblemSolver:
         f: FloatArray,
         bounds: tuple[FloatArray, FloatArray] | None,
         r_s: float,
+        iter_limit: int | None = None,
     ) -> tuple[FloatArray, FloatArray, IntArray, FloatArray, int]:
         """Solve on a growing working set until no catalogue row is violated.
 
@@ -405,6 +448,7 @@ class CondensedSubproblemSolver:
         slack = np.zeros(n_slack)
         active = self._active
         active_upper = self._active_upper
+        limit = {} if iter_limit is None else {"iter_limit": iter_limit}
         for rnd in range(MAX_ROUNDS + 1):
             if rnd == MAX_ROUNDS:
                 in_set[:] = True  # give up growing: every row
@@ -427,12 +471,15 @@ class CondensedSubproblemSolver:
                 lower = np.concatenate([bounds[0], lower])
                 upper = np.concatenate([bounds[1], upper])
                 all_codes = np.concatenate([slack_codes, all_codes])
-            y, _fval, flag, info = daqp.solve(np.eye(f.size), f, a, upper, lower, sense)
+            if self._eye.shape[0] != f.size:
+                self._eye = np.eye(f.size)
+            eye = self._eye
+            y, _fval, flag, info = daqp.solve(eye, f, a, upper, lower, sense, **limit)
             self.last_iterations += int(info.get("iterations", 0))
             warm = ((sense & DAQP_ACTIVE) != 0) & (sense != DAQP_EQUALITY)
             if flag not in DAQP_OK and np.any(warm):
                 sense[warm] = 0  # a poor warm start (e.g. linearly dependent rows): start cold
-                y, _fval, flag, info = daqp.solve(np.eye(f.size), f, a, upper, lower, sense)
+                y, _fval, flag, info = daqp.solve(eye, f, a, upper, lower, sense, **limit)
                 self.last_iterations += int(info.get("iterations", 0))
             self.last_rounds = rnd + 1
             if flag not in DAQP_OK:
@@ -445,8 +492,8 @@ class CondensedSubproblemSolver:
             jerk = r_inv @ y[n_slack:].reshape(3, n).T
             slack = y[:n_slack] / r_s
             val = self._values(cat, self._states(jerk, off), slack if n_slack else None)
-            viol = np.maximum(cat.lower - val, val - cat.upper) > VIOLATION_TOL * scale
-            new = viol & ~in_set
+            excess = np.maximum(cat.lower - val, val - cat.upper) / scale
+            new = (excess > VIOLATION_TOL) & ~in_set
             if not np.any(new):
                 break
             in_set |= new
@@ -463,9 +510,10 @@ class CondensedSubproblemSolver:
         mats: FloatArray,
         r_inv: FloatArray,
         f_jerk: FloatArray,
+        iter_limit: int | None = None,
     ) -> FloatArray | None:
         """The jerks of the QP without slacks; None unless they also solve the penalised QP."""
-        y, lam, rows, _slack, flag = self._working_set(cat, off, mats, r_inv, f_jerk, None, 1.0)
+        y, lam, rows, _slack, flag = self._working_set(cat, off, mats, r_inv, f_jerk, None, 1.0, iter_limit)
         if flag not in DAQP_OK:
             return None
         cfg = problem.config
