@@ -84,6 +84,8 @@ class ScaConfig:
     prox_all: float = 1e-8  # proximal weight (per m²) on every slot
     prox_growth: float = 4.0  # prox multiplier when the exact rate falls short of the model
     prox_max: float = 1.0
+    prox_shrink: float = 4.0  # prox divisor when the exact rate meets the model (1 = never shrink)
+    prox_min: float = 2e-5
     rate_margin: float = 0.05  # rate rows ask for r_th (1 + margin)
     data_margin: float = 0.03  # data rows ask for Q_th (1 + margin)
     clearance_margin_m: float = 0.5  # extra radius beyond the chord/curvature allowance
@@ -483,6 +485,9 @@ def run_sca(
             exact = _exact_rates(problem, sol.p)
             if np.any((exact < model - 0.1 * cfg.rate_margin) & lin.kappa):
                 prox = min(prox * cfg.prox_growth, cfg.prox_max)
+            elif cfg.prox_shrink > 1.0:
+                # The model held everywhere: a looser trust region lets the next step go further.
+                prox = max(prox / cfg.prox_shrink, cfg.prox_min)
         if accept is not None and accept(sol):
             accepted = True
             p_ref = sol.p
