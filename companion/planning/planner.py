@@ -328,7 +328,8 @@ def plan_from_state(
             memo[id(sol)] = (sol, tr, out)
             return out[0]
 
-        accept = passes if early_accept else None
+        # A plan that compression will re-solve at a shorter horizon only has to be feasible.
+        accept = passes if early_accept or compress else None
         try:
             outcome = run_sca(
                 problem, p_init, kappa, sub, max_iters=iters_now, tol=mission.planner.sca_tol, accept=accept
@@ -402,7 +403,9 @@ def plan_from_state(
     if feasible_result is not None:
         if compress:
             log.append("compress")
-            return _compress(
+            # Trials stop at their first feasible iterate; without early_accept the plan kept is
+            # then iterated to the tolerance once, at its final horizon.
+            feasible_result = _compress(
                 ctx,
                 state,
                 bits,
@@ -413,8 +416,22 @@ def plan_from_state(
                 unserv=unserv,
                 t_start=t_start,
                 clock=clock,
-                early_accept=early_accept,
+                early_accept=True,
             )
+            if not early_accept:
+                log.append("polish")
+                feasible_result = _polish(
+                    ctx,
+                    state,
+                    bits,
+                    feasible_result,
+                    sub=lambda pr: _sub(pr, solver, cache, state.t_s),
+                    iters_cap=iters_cap,
+                    config=config,
+                    unserv=unserv,
+                    t_start=t_start,
+                    clock=clock,
+                )
         return feasible_result
     return _infeasible(
         ctx, state, corridors, required, last_reasons, outcome, total_iters, (clock() - t_start) * 1e3, unserv
@@ -616,6 +633,51 @@ def _compress(
             lo = n_try
         n_try = (lo + hi) // 2 if ok or np.any(need) else n_try + 1
     return replace(best, stats=replace(best.stats, ms=(clock() - t_start) * 1e3, iterations=total))
+
+
+def _polish(
+    ctx: PlanContext,
+    state: VehicleState,
+    bits: FloatArray,
+    result: PlanResult,
+    *,
+    sub: Callable[[ScaProblem], SubproblemSolver],
+    iters_cap: int,
+    config: ScaConfig | None,
+    unserv: dict[int, str],
+    t_start: float,
+    clock: Callable[[], float],
+) -> PlanResult:
+    """Algorithm 4 to its tolerance from a feasible plan; kept only if it passes the exact check too."""
+    mission = ctx.mission
+    tr = result.trajectory
+    jam_slots = _per_slot_jammers(ctx, tr.p)
+    problem = ScaProblem.build(mission, ctx.channel, state, tr.n_slots, jam_slots, bits, config=config)
+    kappa, _, _ = update_masks(problem, tr.p, None, None)
+    best = result
+    try:
+        out = run_sca(problem, tr.p, kappa, sub(problem), max_iters=iters_cap, tol=mission.planner.sca_tol)
+    except SolverFailed:
+        out = None
+    iterations = result.stats.iterations
+    if out is not None:
+        iterations += out.iterations
+        sol = out.solution
+        traj = _trajectory(state.t_s, mission.planner.slot_s, sol.p, sol.v, sol.a, sol.j)
+        ok, _reasons, sensors, clear = check_trajectory(
+            mission, ctx.channel, traj, jam_slots, bits, start=state, unservable=unserv
+        )
+        if ok:
+            status: StatusName = "converged" if out.converged else "max_iters"
+            best = replace(
+                result,
+                trajectory=traj,
+                sensors=sensors,
+                min_clearance_m=clear,
+                stats=replace(result.stats, status=status, objective=sol.effort),
+                notes=ctx.notes + out.slacks_active,
+            )
+    return replace(best, stats=replace(best.stats, ms=(clock() - t_start) * 1e3, iterations=iterations))
 
 
 def _resample(p: FloatArray, n_slots: int) -> FloatArray:
