@@ -65,8 +65,11 @@ MAX_CELLS = 40_000
 MIN_CELL_M = 2.0
 # Extra radius beyond the chord allowance (metres) so round-off never lands on the boundary.
 PLAN_MARGIN_M = 0.5
-# Hover slots at the SN are sized for this much more than the data still required.
-DWELL_MARGIN = 0.1
+# Hover slots at the SN are sized for this much more than the data still required. The first SCA
+# solution then meets the data with a surplus, which is what lets the planner's horizon compression
+# (P0 also minimises over N) shorten the A* plan as it does CFC's r_th-sized dwell; with a 10 % margin
+# it never did (paper-data-1m: 183 slots against CFC's 85; with 25 %: 66).
+DWELL_MARGIN = 0.25
 # Slots closer than this to the flight height count as at the corridor height (m).
 AT_HEIGHT_TOL_M = 1.0
 # Expansions before A* gives up (a safety net: the grid has at most MAX_CELLS · a few cells).
