@@ -335,7 +335,6 @@ def update_masks(
     obstacle, the side of the "or" (44) that p satisfies or violates least.
     """
     cfg = problem.config
-    n1 = p.shape[0]
     rates = _exact_rates(problem, p)
     ok = rates >= 1.0 + cfg.rate_margin
     if kappa is None:
@@ -346,6 +345,13 @@ def update_masks(
         new_kappa = (kappa & ok) | (ok & short[:, None])
     new_kappa = new_kappa & (problem.bits_required[:, None] > 0)
     new_kappa[:, 0] = False
+    new_lam_xy, new_lam_z = _obstacle_masks(problem, p, lam_xy)
+    return new_kappa, new_lam_xy, new_lam_z
+
+
+def _obstacle_masks(problem: ScaProblem, p: FloatArray, lam_xy: FloatArray | None) -> tuple[FloatArray, FloatArray]:
+    """λ of :func:`update_masks` alone (no rates needed)."""
+    n1 = p.shape[0]
     m_obs = problem.n_obstacles
     dist = np.linalg.norm(p[:, None, :2] - problem.obs_center[None, :, :], axis=2) if m_obs else np.zeros((n1, 0))
     def_xy = problem.obs_radius_plan[None, :] - dist
@@ -357,8 +363,7 @@ def update_masks(
         use_z = np.where(prev_z, ~((def_xy <= 0) & (def_z > 0)), use_z)
         use_z &= problem.obs_over_ok[None, :]
     new_lam_xy = use_z.astype(float)
-    new_lam_z = 1.0 - new_lam_xy
-    return new_kappa, new_lam_xy, new_lam_z
+    return new_lam_xy, 1.0 - new_lam_xy
 
 
 def linearize(
@@ -459,7 +464,7 @@ def run_sca(
     p_ref = np.asarray(p_init, dtype=float).copy()
     kappa = np.asarray(kappa_init, dtype=bool).copy() & (problem.bits_required[:, None] > 0)
     kappa[:, 0] = False
-    _, lam_xy, lam_z = update_masks(problem, p_ref, None, None)
+    lam_xy, lam_z = _obstacle_masks(problem, p_ref, None)
     prox = cfg.prox_data
     objectives: list[float] = []
     history: list[QpSolution] = []
@@ -474,6 +479,11 @@ def run_sca(
         objectives.append(sol.objective)
         if keep_history:
             history.append(sol)
+        if accept is not None and accept(sol):
+            # Accepted: the mask and proximal updates below would only shape a next iteration.
+            accepted = True
+            p_ref = sol.p
+            break
         masks_changed = False
         if it <= cfg.kappa_free_iters:
             new_kappa, new_lxy, new_lz = update_masks(problem, sol.p, kappa, lam_xy)
@@ -488,10 +498,6 @@ def run_sca(
             elif cfg.prox_shrink > 1.0:
                 # The model held everywhere: a looser trust region lets the next step go further.
                 prox = max(prox / cfg.prox_shrink, cfg.prox_min)
-        if accept is not None and accept(sol):
-            accepted = True
-            p_ref = sol.p
-            break
         if len(objectives) >= 2 and not masks_changed:
             prev = objectives[-2]
             if abs(sol.objective - prev) <= tol * max(abs(prev), 1e-9):

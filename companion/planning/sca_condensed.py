@@ -66,6 +66,10 @@ DAQP_LOWER = 2
 BIG = 1e30  # DAQP's "no bound"
 SLACK_ZERO = 1e-7  # a slack above this was needed
 VIOLATION_TOL = 1e-6  # a row outside the working set violated by more (relative) joins it
+# DAQP iterations of the hard QP from a cold start before the QP with the slacks is solved instead
+# (the same solution when the hard one is feasible): cold hard QPs that were feasible took 13-40
+# iterations on the paper missions, proving one infeasible several hundred.
+COLD_HARD_ITER_LIMIT = 150
 MAX_ROUNDS = 30  # working-set rounds before the full row set is used
 # Row kinds; a row is identified across solves by its code (kind, slot, index) for warm starts.
 EQ, VEL, ACC, VZ, AZ, HGT, OBS_XY, OBS_Z, RATE, DATA, SLACK = range(11)
@@ -362,8 +366,14 @@ class CondensedSubproblemSolver:
         # The hard rows first, unless slot N's rows need a slack or the last solve did (proving a
         # hard QP infeasible costs an active-set method many iterations).
         slot_n_ok = cat.slack_lower[n - 1] <= 0.0 and not np.any(cat.slack_lower[n : n + k_sn] > 0.0)
+        if self._active.size == 0 and cat.data_sn.size:
+            # A cold start whose reference misses the data rows (e.g. a path resampled to fewer
+            # slots) needs the data slack: skip proving the hard QP infeasible (~40 % of the work).
+            at_ref = np.einsum("kni,ni->k", cat.data_coef, lin.p_ref[1:])
+            self._slacks_needed = bool(np.any(at_ref < cat.data_lower))
         if slot_n_ok and not self._slacks_needed:
-            y = self._solve_hard(problem, cat, off, mats, r_inv, f_jerk)
+            limit = COLD_HARD_ITER_LIMIT if self._active.size == 0 else None
+            y = self._solve_hard(problem, cat, off, mats, r_inv, f_jerk, limit)
             iters = self.last_iterations
         if y is None:
             jerk, slack = self._solve_soft(problem, cat, off, mats, r_inv, f_jerk, pivot)
@@ -514,8 +524,14 @@ class CondensedSubproblemSolver:
     ) -> FloatArray | None:
         """The jerks of the QP without slacks; None unless they also solve the penalised QP."""
         y, lam, rows, _slack, flag = self._working_set(cat, off, mats, r_inv, f_jerk, None, 1.0, iter_limit)
-        if flag not in DAQP_OK:
+        if flag not in DAQP_OK or not self._within_penalties(problem, cat, lam, rows):
             return None
+        self.last_soft = False
+        self.last_infeasible = False
+        return np.asarray(r_inv @ y.reshape(3, self.n_slots).T)
+
+    def _within_penalties(self, problem: ScaProblem, cat: _Catalogue, lam: FloatArray, rows: IntArray) -> bool:
+        """True if the multipliers of the rows solved without slacks stay below their penalties."""
         cfg = problem.config
         mu = np.abs(lam)
         kind = np.concatenate([cat.kind[rows], np.full(cat.data_sn.size, DATA)])
@@ -524,15 +540,11 @@ class CondensedSubproblemSolver:
         rate = kind == RATE
         per_slot = np.bincount(group[obs], weights=mu[obs], minlength=self.n_slots + 1)
         per_rate = np.bincount(group[rate], weights=mu[rate], minlength=self.n_sensors)
-        if (
+        return not (
             np.any(per_slot > cfg.penalty_obstacle)
             or np.any(per_rate > cfg.penalty_rate)
             or np.any(mu[kind == DATA] > cfg.penalty_data)
-        ):
-            return None
-        self.last_soft = False
-        self.last_infeasible = False
-        return np.asarray(r_inv @ y.reshape(3, self.n_slots).T)
+        )
 
     def _solve_soft(
         self,
