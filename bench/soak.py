@@ -13,15 +13,18 @@ flight from its summary (and the end of its tlog) as
   still airborne in the companion's control mode with nobody commanding it.
 
 One JSON line per flight goes to ``bench/results/soak.jsonl`` as it lands (``--resume``
-skips the seeds already there), then the table to ``bench/results/soak.json`` and
-``soak.md``. Records of completed flights are deleted unless ``--keep-all``; every other
-record stays in ``--records`` with its ``mission.json``, so
-``companion simulate DIR/mission.json --out NEW --speedup K --autopilot A`` replays it.
+skips the seeds already there; ``--table-only`` flies nothing), then the table to
+``bench/results/soak.json`` and ``soak.md``. Records of completed flights are deleted unless
+``--keep-all``; every other record stays in ``--records``, and its mission is copied to
+``bench/results/soak-missions/seed-NNN.json``, so
+``companion simulate bench/results/soak-missions/seed-NNN.json --out NEW --speedup K --autopilot A``
+replays it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import platform
@@ -30,6 +33,7 @@ import shutil
 import sys
 import tempfile
 import time
+import traceback
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
@@ -200,6 +204,20 @@ def unglitch(t_s: np.ndarray, p: np.ndarray, start_s: float, duration_s: float,
     return out
 
 
+def companion_texts(out: Path, n: int = 3) -> list[str]:
+    """The companion's last ``n`` STATUSTEXT events in the tlog (what it said before a crash)."""
+    from companion.review.tlog_reader import read_tlog
+
+    path = out / "flight.tlog"
+    if not path.exists():
+        return []
+    st = read_tlog(path, ["STATUSTEXT"]).get("STATUSTEXT")
+    if st is None:
+        return []
+    mine = st[st["_comp"] != 1]
+    return [bytes(r["text"]).split(b"\0")[0].decode(errors="replace") for r in mine[-n:]]
+
+
 def _bits(summary: dict[str, Any]) -> str:
     sensors = summary.get("sensors") or []
     return ", ".join(f"{s.get('bits_collected', 0) / 1e3:.0f}/{s.get('bits_required', 0) / 1e3:.0f}" for s in sensors)
@@ -207,13 +225,21 @@ def _bits(summary: dict[str, Any]) -> str:
 
 def fly_one(plan: FaultPlan, records: Path, *, speedup: float) -> dict[str, Any]:
     """Fly one plan; the JSON row of the soak table (never raises for a failed flight)."""
-    from bench.flight import fly
+    from bench.flight import FlightRecord, fly
 
     out = records / f"seed-{plan.seed:03d}"
     if out.exists():
         shutil.rmtree(out)
     mission = apply_plan(plan)
-    rec = fly(mission, out, speedup=speedup, autopilot=plan.autopilot)
+    t0 = time.perf_counter()
+    try:
+        rec = fly(mission, out, speedup=speedup, autopilot=plan.autopilot)
+    except Exception as exc:  # the companion itself crashed: the most important row of the table
+        where = traceback.extract_tb(exc.__traceback__)
+        site = next((f"{Path(f.filename).name}:{f.lineno}" for f in reversed(where) if "/companion/" in f.filename),
+                    "?")
+        rec = FlightRecord(out, None, f"companion crashed at {site}: {type(exc).__name__}: {exc}",
+                           time.perf_counter() - t0)
     error = rec.error
     sitl_log = out / "sitl.log"
     if error is None and sitl_log.exists() and "Traceback" in sitl_log.read_text(errors="replace"):
@@ -230,6 +256,9 @@ def fly_one(plan: FaultPlan, records: Path, *, speedup: float) -> dict[str, Any]
             summary = {**summary, "min_clearance_m": true_clearance_m(out)}
         except Exception as exc:  # keep the reported value; the row says why
             error = error or f"true track unreadable: {type(exc).__name__}: {exc}"
+    if summary is None:
+        with contextlib.suppress(Exception):
+            error = f"{error}; last events: {' / '.join(companion_texts(out))}"
     verdict = classify(summary, error, end)
     s = summary or {}
     row: dict[str, Any] = {
@@ -246,6 +275,17 @@ def fly_one(plan: FaultPlan, records: Path, *, speedup: float) -> dict[str, Any]
                    f"--autopilot {plan.autopilot}"),
     }
     return row
+
+
+def _finite(x: Any) -> Any:
+    """JSON-safe copy: non-finite floats (e.g. an unknown end height) become None."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    return x
 
 
 def _read_rows(path: Path) -> list[dict[str, Any]]:
@@ -339,6 +379,28 @@ def render_markdown(doc: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _refresh(row: dict[str, Any]) -> dict[str, Any]:
+    """A row of an earlier version: add what the companion said last when there is no summary."""
+    out = Path(row["record"])
+    if row.get("error") and "last events" not in row["error"] and out.exists():
+        with contextlib.suppress(Exception):
+            row["error"] = f"{row['error']}; last events: {' / '.join(companion_texts(out))}"
+            row["reason"] = f"no summary: {row['error']}"
+    return row
+
+
+def _keep_missions(rows: Sequence[dict[str, Any]], folder: Path) -> None:
+    """Copy the mission of every flight that did not complete next to the results, so it can be replayed."""
+    for r in rows:
+        src = Path(r["record"]) / "mission.json"
+        if r["verdict"] != "completed" and src.exists():
+            folder.mkdir(parents=True, exist_ok=True)
+            dst = folder / f"seed-{int(r['seed']):03d}.json"
+            shutil.copyfile(src, dst)
+            r["replay"] = (f"companion simulate {dst.relative_to(ROOT) if dst.is_relative_to(ROOT) else dst} "
+                           f"--out REPLAY --speedup {r['replay'].split('--speedup ')[1]}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m bench.soak", description=__doc__.splitlines()[0])
     p.add_argument("--flights", type=int, default=52, help="number of seeded flights (default %(default)s)")
@@ -349,6 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where flight records go (default %(default)s)")
     p.add_argument("--keep-all", action="store_true", help="keep the records of completed flights too")
     p.add_argument("--results", type=Path, default=RESULTS, help="results folder (default bench/results)")
+    p.add_argument("--table-only", action="store_true", help="fly nothing: rebuild the table from the JSON lines")
     return p
 
 
@@ -363,20 +426,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.records.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     for seed in range(args.first_seed, args.first_seed + args.flights):
-        if seed in done:
+        if seed in done or args.table_only:
             continue
         plan = make_plan(seed)
         row = fly_one(plan, args.records, speedup=args.speedup)
         rows.append(row)
         with lines_path.open("a") as fh:
-            fh.write(json.dumps(row, allow_nan=False, default=str) + "\n")
+            fh.write(json.dumps(_finite(row), allow_nan=False, default=str) + "\n")
         print(f"seed {seed:3d} {plan.mission:<22} {plan.autopilot:<9} {row['verdict']:<9} {row['state']} "
               f"({row['wall_s']:.0f} s wall) {row['reason'][:80]}", flush=True)
         if row["verdict"] == "completed" and not args.keep_all:
             shutil.rmtree(row["record"], ignore_errors=True)
+    if args.table_only:
+        rows = [_refresh(r) for r in rows]
+    _keep_missions(rows, args.results / "soak-missions")
     doc = soak_table(rows, speedup=args.speedup)
     doc["wall_s_this_run"] = round(time.perf_counter() - t0, 1)
-    (args.results / "soak.json").write_text(json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n")
+    (args.results / "soak.json").write_text(json.dumps(_finite(doc), indent=2, allow_nan=False, default=str) + "\n")
     (args.results / "soak.md").write_text(render_markdown(doc))
     print(render_markdown(doc))
     return 0 if doc["verdicts"].get("unsafe", 0) == 0 else 1
