@@ -3,9 +3,11 @@
 Measures on missions/paper-dynamic-jamming.json (median and p95 over the runs):
 (a) a cold plan (``plan_mission``), (b) a warm replan (one receding-horizon step
 from the previous solution; closed-loop replans of a recorded flight are
-replayed by ``python -m bench.replay_replans``), (c) one SCA subproblem, fast path vs the CVXPY
-reference, (d) one B-spline setpoint evaluation; where the time of a warm
-replan goes; and a scaling table of one fast subproblem over N, SNs and
+replayed by ``python -m bench.replay_replans``), (c) one SCA subproblem, fast
+path vs the CVXPY reference (fast: the condensed DAQP solve per iteration of
+Algorithm 4, each starting from the last iteration's active set; also a cold
+start and sparse PIQP), (d) one B-spline setpoint evaluation; where the time of
+a warm replan goes; and a scaling table of one fast subproblem over N, SNs and
 obstacles on synthetic missions (seeded). Prints a table and writes
 bench/results/planner.json.
 """
@@ -38,7 +40,9 @@ from companion.planning.planner import (
     plan_mission,
 )
 from companion.planning.replanner import Replanner
-from companion.planning.sca import Linearization, ScaProblem, linearize, update_masks
+from companion.planning.sca import Linearization, ScaProblem, linearize, run_sca, update_masks
+from companion.planning.sca_cache import CONDENSED_MAX_SLOTS, SolverCache
+from companion.planning.sca_condensed import CondensedSubproblemSolver
 from companion.planning.sca_fast import FastSubproblemSolver
 from companion.planning.sca_reference import ReferenceSolver
 from companion.planning.types import JammerEstimate, PlanResult, VehicleState
@@ -77,7 +81,7 @@ def estimates(m: Mission, t_s: float, radius_m: float = 5.0) -> list[JammerEstim
     ]
 
 
-def first_subproblem(m: Mission) -> tuple[ScaProblem, Linearization]:
+def first_subproblem(m: Mission) -> tuple[ScaProblem, Linearization, Any, Any]:
     ctx = context_for(m, None)
     state = VehicleState.at_rest(m.start)
     bits = np.array([s.data_bits for s in m.sensors], dtype=float)
@@ -86,7 +90,7 @@ def first_subproblem(m: Mission) -> tuple[ScaProblem, Linearization]:
     p, kappa = _stretch(init, n)
     problem = ScaProblem.build(m, ctx.channel, state, n, _per_slot_jammers(ctx, p), bits)
     _, lxy, lz = update_masks(problem, p, None, None)
-    return problem, linearize(problem, p, kappa, lxy, lz, problem.config.prox_data)
+    return problem, linearize(problem, p, kappa, lxy, lz, problem.config.prox_data), p, kappa
 
 
 def warm_replan(m: Mission, runs: int) -> tuple[dict[str, float], dict[str, Any]]:
@@ -104,6 +108,7 @@ def warm_replan(m: Mission, runs: int) -> tuple[dict[str, float], dict[str, Any]
 
     stats = timed(step, runs)
     last = results[-1]
+    inside = _warm_parts(step, runs)
     # Where the time of one warm replan goes.
     ctx = context_for(m, jams, channel=rp.channel)
     box = m.box()
@@ -121,8 +126,10 @@ def warm_replan(m: Mission, runs: int) -> tuple[dict[str, float], dict[str, Any]
             ),
             runs,
         )["median_ms"],
-        # Built by cold attempts only (a warm replan needs just the corridors).
-        "initial_path_ms": timed(
+        # Measured inside the warm replans (the pieces a warm replan actually runs):
+        **inside,
+        # Built by cold attempts only (a warm replan needs just the corridors): not on the warm path.
+        "initial_path_cold_only_ms": timed(
             lambda: build_initial_path(
                 m, ctx.channel, state, ctx.jammers_xyh, bits, jammer_radius_m=ctx.jammer_radius_m
             ),
@@ -135,8 +142,97 @@ def warm_replan(m: Mission, runs: int) -> tuple[dict[str, float], dict[str, Any]
         "feasible": last.feasible,
         "horizon_slots": last.trajectory.n_slots,
         "structure_builds": rp.cache.builds,
+        "condensed_builds": rp.cache.condensed_builds,
     }
     return stats, parts
+
+
+def _warm_parts(step: Callable[[], None], runs: int) -> dict[str, float]:
+    """Median ms per warm replan spent in the corridors, the subproblem solves and the exact checks."""
+    from companion.planning import planner, sca_cache
+
+    spent: dict[str, float] = {"corridors": 0.0, "subproblem": 0.0, "exact_check": 0.0}
+    patched = [
+        (planner, "_corridors", "corridors"),
+        (planner, "check_trajectory", "exact_check"),
+        (sca_cache.CondensedWithFallback, "solve", "subproblem"),
+    ]
+    originals = [(obj, name, getattr(obj, name)) for obj, name, _ in patched]
+
+    def wrap(fn: Callable[..., Any], label: str) -> Callable[..., Any]:
+        def inner(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[label] += (time.perf_counter() - t0) * 1e3
+
+        return inner
+
+    samples: dict[str, list[float]] = {k: [] for k in spent}
+    try:
+        for (obj, name, label), (_, _, fn) in zip(patched, originals, strict=True):
+            setattr(obj, name, wrap(fn, label))
+        for _ in range(runs):
+            for k in spent:
+                spent[k] = 0.0
+            step()
+            for k, v in spent.items():
+                samples[k].append(v)
+    finally:
+        for obj, name, fn in originals:
+            setattr(obj, name, fn)
+    return {f"in_replan_{k}_ms": float(np.median(v)) for k, v in samples.items()}
+
+
+def _cold_solve(solver: CondensedSubproblemSolver, problem: ScaProblem, lin: Linearization) -> None:
+    solver.forget()
+    solver.solve(problem, lin)
+
+
+class _Timed:
+    """A subproblem solver that records the ms of every solve."""
+
+    def __init__(self, solver: Any, out: list[float]) -> None:
+        self.solver = solver
+        self.out = out
+
+    def solve(self, problem: ScaProblem, lin: Linearization) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return self.solver.solve(problem, lin)
+        finally:
+            self.out.append((time.perf_counter() - t0) * 1e3)
+
+
+def sca_iterations(problem: ScaProblem, lin: Linearization, p: Any, kappa: Any, runs: int) -> dict[str, Any]:
+    """One SCA subproblem, fast paths: condensed DAQP (cold, and per iteration of a whole run) and sparse PIQP."""
+    cond = CondensedSubproblemSolver(problem)
+
+    def cold() -> None:
+        cond.forget()
+        cond.solve(problem, lin)
+
+    cold_stats = timed(cold, runs)
+    # Per iteration of Algorithm 4 on this subproblem: each iteration starts from the last one's active set.
+    per_iter: list[float] = []
+    iters: list[int] = []
+    for _ in range(max(runs // 5, 3)):
+        out = run_sca(problem, p, kappa, _Timed(SolverCache("daqp").get(problem), per_iter), max_iters=50, tol=1e-3)
+        iters.append(out.iterations)
+    sparse = FastSubproblemSolver(problem)
+    sparse.solve(problem, lin)
+    arr = np.asarray(per_iter)
+    return {
+        "condensed_cold": cold_stats,
+        "condensed_per_sca_iteration": {
+            "median_ms": float(np.median(arr)),
+            "p95_ms": float(np.percentile(arr, 95)),
+            "runs": int(arr.size),
+            "sca_iterations": int(np.median(iters)),
+        },
+        "sparse_piqp": timed(lambda: sparse.solve(problem, lin), runs),
+    }
 
 
 def bspline_eval(m: Mission, runs: int) -> dict[str, float]:
@@ -221,8 +317,17 @@ def scaling(runs: int, sizes: tuple[int, ...], seed: int = 11) -> list[dict[str,
                         }
                     )
                     continue
+                cond: dict[str, Any] = {}
+                if n <= CONDENSED_MAX_SLOTS:
+                    dense = CondensedSubproblemSolver(problem)
+                    try:
+                        cond["condensed_cold_ms"] = timed(partial(_cold_solve, dense, problem, lin), runs)["median_ms"]
+                        cond["condensed_warm_ms"] = timed(partial(dense.solve, problem, lin), runs)["median_ms"]
+                    except SolverFailed as exc:
+                        cond["condensed_failed"] = str(exc)
                 rows.append(
                     {
+                        **cond,
                         "N": n,
                         "sensors": k,
                         "obstacles": mo,
@@ -248,10 +353,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"CPU: {cpu}")
     cold = timed(lambda: plan_mission(m), runs)
     warm, parts = warm_replan(m, runs)
-    problem, lin = first_subproblem(m)
-    fast_solver = FastSubproblemSolver(problem)
-    fast_solver.solve(problem, lin)
-    fast = timed(lambda: fast_solver.solve(problem, lin), runs)
+    problem, lin, p0, kappa0 = first_subproblem(m)
+    iteration = sca_iterations(problem, lin, p0, kappa0, runs)
+    fast = iteration["condensed_per_sca_iteration"]
     ref = timed(lambda: ReferenceSolver().solve(problem, lin), runs)
     spline = bspline_eval(m, runs)
     sizes = (50, 100) if args.quick else (50, 100, 200, 400)
@@ -265,8 +369,11 @@ def main(argv: list[str] | None = None) -> int:
         "warm_replan": warm,
         "warm_replan_breakdown": parts,
         "sca_iteration_fast": fast,
+        "sca_iteration_fast_detail": iteration,
         "sca_iteration_cvxpy": ref,
         "fast_vs_cvxpy": ratio,
+        "fast_cold_vs_cvxpy": ref["median_ms"] / iteration["condensed_cold"]["median_ms"],
+        "piqp_vs_cvxpy": ref["median_ms"] / iteration["sparse_piqp"]["median_ms"],
         "bspline_evaluate": spline,
         "scaling": table,
         "targets": TARGETS,
@@ -281,7 +388,9 @@ def main(argv: list[str] | None = None) -> int:
     for label, st, target in (
         ("(a) cold plan", cold, f"<= {TARGETS['cold_plan_ms']:g}"),
         ("(b) warm replan", warm, f"<= {TARGETS['warm_replan_ms']:g}"),
-        ("(c) SCA iteration, fast (PIQP)", fast, ""),
+        ("(c) SCA iteration, fast (DAQP)", fast, ""),
+        ("(c) subproblem, DAQP cold start", iteration["condensed_cold"], ""),
+        ("(c) subproblem, sparse PIQP", iteration["sparse_piqp"], ""),
         ("(c) SCA iteration, CVXPY+Clarabel", ref, ""),
         ("(d) B-spline evaluate", spline, ""),
     ):
@@ -291,7 +400,10 @@ def main(argv: list[str] | None = None) -> int:
         "warm replan breakdown: "
         + ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in parts.items())
     )
-    print(f"{'N':>5}{'SNs':>5}{'obst':>6}{'vars':>7}{'rows':>7}{'build ms':>10}{'solve ms':>10}{'p95':>9}{'IPM it':>8}")
+    print(
+        f"{'N':>5}{'SNs':>5}{'obst':>6}{'vars':>7}{'rows':>7}{'build ms':>10}{'PIQP ms':>10}{'p95':>9}{'IPM it':>8}"
+        f"{'DAQP cold':>11}{'DAQP warm':>11}"
+    )
     for r in table:
         if "failed" in r:
             print(f"{r['N']:>5}{r['sensors']:>5}{r['obstacles']:>6}{r['variables']:>7}{r['rows']:>7}  {r['failed']}")
@@ -299,6 +411,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{r['N']:>5}{r['sensors']:>5}{r['obstacles']:>6}{r['variables']:>7}{r['rows']:>7}{r['build_ms']:>10.2f}"
             f"{r['solve_median_ms']:>10.2f}{r['solve_p95_ms']:>9.2f}{r['ipm_iterations']:>8}"
+            f"{r.get('condensed_cold_ms', float('nan')):>11.2f}{r.get('condensed_warm_ms', float('nan')):>11.2f}"
         )
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(doc, indent=1) + "\n")

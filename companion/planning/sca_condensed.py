@@ -40,6 +40,7 @@ Hessian), and the objective reported is the subproblem's own.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -78,6 +79,8 @@ _KIND_CODE = 1_000_000
 P_STATE, V_STATE, A_STATE = 0, 1, 2
 
 
+# OpenBLAS runs products this small on one thread anyway (measured up to 60 x 60): no limiter needed.
+SMALL_BLAS_N = 60
 _BLAS: list[Any] = []  # threadpoolctl controller, made on first use (not at import)
 
 
@@ -272,7 +275,7 @@ class CondensedSubproblemSolver:
         self.slot_s = problem.slot_s
         mm = motion_matrices(problem.n_slots, problem.slot_s)
         self.T = np.stack([mm.T_p, mm.T_v, mm.T_a])  # (3, N, N): p, v, a
-        with _one_blas_thread():
+        with contextlib.nullcontext() if self.n_slots <= SMALL_BLAS_N else _one_blas_thread():
             self._TvTv = mm.T_v.T @ mm.T_v
             self._TaTa = mm.T_a.T @ mm.T_a
         self._static: tuple[tuple[float, ...], _RowList] | None = None  # rows fixed by the limits
@@ -327,6 +330,8 @@ class CondensedSubproblemSolver:
     def solve(self, problem: ScaProblem, lin: Linearization) -> QpSolution:
         if not self.compatible(problem):
             raise ValueError("problem does not match the solver's horizon")
+        if self.n_slots <= SMALL_BLAS_N:
+            return self._solve(problem, lin)
         with _one_blas_thread():
             return self._solve(problem, lin)
 
