@@ -70,6 +70,10 @@ def test_simulate_cli_paper_dynamic_px4(tmp_path: Path) -> None:
     # Jamming shaped the plan: the record holds corridors cut by the two jammers.
     lines = [json.loads(x) for x in (tmp_path / "planner.jsonl").read_text().splitlines()]
     assert any(c.get("polygon") for ln in lines for c in ln["corridors"])
+    # Jammer tracking from 2-degree bearings: the target is <= 10 m at the end (met in every measured
+    # flight, worst 8.3 m); this regression guard leaves room for one unlucky final bearing.
+    errors = summary["jammer_error_m"]
+    assert set(errors) == {"j1", "j2"} and max(errors.values()) <= 15.0, errors
 
 
 def test_simulate_cli_paper_dynamic_ardupilot(tmp_path: Path) -> None:
