@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from companion.planning.channel import Channel
+from sitl.radio import rician_power_gain
 
 __all__ = ["BearingSample", "BearingSensor", "true_bearing_deg"]
 
@@ -30,12 +31,19 @@ class BearingSample:
 
 
 class BearingSensor:
-    """Gaussian bearing noise of ``noise_deg`` (1σ); elevation and power are true values."""
+    """Gaussian bearing noise of ``noise_deg`` (1σ); elevation is the true value.
 
-    def __init__(self, channel: Channel, noise_deg: float, rng: np.random.Generator) -> None:
+    Power is the expected received power of (6)-(7) unless ``fading_k_linear`` is given:
+    then each sample is also multiplied by a Rician power gain of that K factor (a real
+    payload's reading, which fades like the SN link does).
+    """
+
+    def __init__(self, channel: Channel, noise_deg: float, rng: np.random.Generator, *,
+                 fading_k_linear: float | None = None) -> None:  # fmt: skip
         self.channel = channel
         self.noise_deg = noise_deg
         self._rng = rng
+        self.fading_k_linear = fading_k_linear
 
     def measure(self, p_xyh: ArrayLike, jammers_xyh: ArrayLike) -> list[BearingSample]:
         p = np.asarray(p_xyh, dtype=float).reshape(3)
@@ -48,6 +56,9 @@ class BearingSensor:
             d = jam[j] - p
             bearing = (true_bearing_deg(p, jam[j]) + self._rng.normal(0.0, self.noise_deg)) % 360.0
             elevation = math.degrees(math.atan2(d[2], math.hypot(d[0], d[1])))
-            power_dbm = 10.0 * math.log10(max(float(powers_w[j]), 1e-30) * 1e3)
+            gain = 1.0
+            if self.fading_k_linear is not None:
+                gain = float(rician_power_gain(self.fading_k_linear, self._rng, 1)[0])
+            power_dbm = 10.0 * math.log10(max(float(powers_w[j]) * gain, 1e-30) * 1e3)
             out.append(BearingSample(j, bearing, elevation, self.noise_deg, power_dbm))
         return out

@@ -34,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--position-noise-m", type=float, default=0.0, help="1-sigma noise on reported positions")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--power-fading", action="store_true",
+                   help="the bearing payload's power readings fade (Rician, the mission's K) instead of being exact")
     p.add_argument("--payloads-only", action="store_true", help="serve only SENSOR_LINK and JAMMER_BEARING")
     p.add_argument("--no-payloads", action="store_true",
                    help="the autopilot alone, no radio or bearing sensor (pair with a --payloads-only instance)")
@@ -91,7 +93,8 @@ async def _run(args: argparse.Namespace) -> int:
             raise UsageError("--payloads-only needs --vehicle URL")
         if args.signing_key_file:
             raise UsageError("--signing-key-file is not supported with --payloads-only")
-        async with PayloadsOnly(mission, vehicle_url=args.vehicle, listen=listen, seed=args.seed):
+        async with PayloadsOnly(mission, vehicle_url=args.vehicle, listen=listen, seed=args.seed,
+                                power_fading=args.power_fading):
             print(f"uavdc-sitl: payloads on udp:{listen[0]}:{listen[1]}", file=sys.stderr, flush=True)
             await stop.wait()
         return 0
@@ -106,6 +109,7 @@ async def _run(args: argparse.Namespace) -> int:
         peers=[_host_port(p) for p in args.peer],
         payloads=not args.no_payloads,
         signing_key=read_key_file(args.signing_key_file) if args.signing_key_file else None,
+        power_fading=args.power_fading,
     ) as sitl:
         print(f"uavdc-sitl: {args.autopilot} on udp:{listen[0]}:{sitl.port}", file=sys.stderr, flush=True)
         if args.duration is not None:

@@ -96,6 +96,7 @@ class SimCore:
         position_noise_m: float = 0.0,
         params: AutopilotParams | None = None,
         payloads: bool = True,
+        power_fading: bool = False,
     ) -> None:
         self.mission = mission
         # False: the autopilot alone, like a real PX4/ArduPilot SITL (payloads then come from --payloads-only).
@@ -105,7 +106,8 @@ class SimCore:
         seed = (sim.seed if sim is not None else 0) if seed is None else seed
         ss = np.random.SeedSequence(seed)
         radio_ss, bearing_ss, noise_ss, self.fault_seed = ss.spawn(4)
-        self.payloads = Payloads(mission, np.random.default_rng(radio_ss), np.random.default_rng(bearing_ss))
+        self.payloads = Payloads(mission, np.random.default_rng(radio_ss), np.random.default_rng(bearing_ss),
+                                 power_fading=power_fading)
         self._noise_rng = np.random.default_rng(noise_ss)
         self.position_noise_m = position_noise_m
         v = mission.vehicle

@@ -39,14 +39,16 @@ class Outgoing:
 class Payloads:
     """Radio + bearing sensor of one mission; ``due(t, p)`` returns the messages to send now."""
 
-    def __init__(self, mission: Mission, radio_rng: np.random.Generator, bearing_rng: np.random.Generator) -> None:
+    def __init__(self, mission: Mission, radio_rng: np.random.Generator, bearing_rng: np.random.Generator, *,
+                 power_fading: bool = False) -> None:  # fmt: skip
         self.mission = mission
         self.radio = RadioModel(mission, radio_rng)
         self.jammers = JammerTruth(mission)
         sim = mission.sim
         self.bearing_hz = sim.bearing_hz if sim is not None else 5.0
         noise = sim.bearing_noise_deg if sim is not None else 2.0
-        self.bearings = BearingSensor(self.radio.channel, noise, bearing_rng)
+        fading = self.radio.k_linear if power_fading else None
+        self.bearings = BearingSensor(self.radio.channel, noise, bearing_rng, fading_k_linear=fading)
         self.link_hz = DEFAULT_LINK_HZ
         self._next_link_t = 0.0
         self._next_radio_t = 0.0

@@ -53,14 +53,16 @@ class _Proto(asyncio.DatagramProtocol):
 class PayloadsOnly:
     """Async context manager: follows the vehicle at ``vehicle_url``, serves payloads on ``listen``."""
 
-    def __init__(self, mission: Mission, *, vehicle_url: str, listen: Address, seed: int | None = None) -> None:
+    def __init__(self, mission: Mission, *, vehicle_url: str, listen: Address, seed: int | None = None,
+                 power_fading: bool = False) -> None:  # fmt: skip
         self.mission = mission
         self.vehicle_mode, self.vehicle_addr = parse_udp_url(vehicle_url)
         self.listen = listen
         sim = mission.sim
         ss = np.random.SeedSequence((sim.seed if sim is not None else 0) if seed is None else seed)
         radio_ss, bearing_ss = ss.spawn(2)
-        self.payloads = Payloads(mission, np.random.default_rng(radio_ss), np.random.default_rng(bearing_ss))
+        self.payloads = Payloads(mission, np.random.default_rng(radio_ss), np.random.default_rng(bearing_ss),
+                                 power_fading=power_fading)
         home = mission.home
         self.home_frame = LocalFrame(Geodetic(home.lat_deg, home.lon_deg, home.alt_m))
         self.counters: dict[str, int] = {}

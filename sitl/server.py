@@ -72,6 +72,7 @@ class Sitl:
         peers: list[Address] | None = None,
         payloads: bool = True,
         signing_key: bytes | None = None,
+        power_fading: bool = False,
     ) -> None:
         self.mission = mission
         self.listen = listen
@@ -86,6 +87,7 @@ class Sitl:
             heartbeat_period_s=min(1.0, speedup),
             position_noise_m=position_noise_m,
             payloads=payloads,
+            power_fading=power_fading,
         )
         fault_cfg = faults if faults is not None else (mission.sim.faults if mission.sim is not None else Faults())
         self.faults = FaultInjector(fault_cfg, np.random.default_rng(self.core.fault_seed), lambda: self.core.t_s)

@@ -40,3 +40,19 @@ def test_noise_mean_zero_and_std_as_configured() -> None:
     s = sensor.measure(p, jam)[1]
     assert s.elevation_deg == pytest.approx(np.degrees(np.arctan2(-10.0, 1.0)))
     assert np.isfinite(s.power_dbm)
+
+
+def test_power_is_exact_by_default_and_fades_like_a_rician_channel_when_asked() -> None:
+    m = load_mission(MISSION)
+    channel = Channel.from_mission(m)
+    p = np.array([100.0, 0.0, 30.0])
+    jam = np.array([[300.0, 160.0, 30.0]])
+    expected_dbm = 10.0 * np.log10(float(channel.jamming_w(p.reshape(1, 3), jam)[0][0]) * 1e3)
+    exact = BearingSensor(channel, 2.0, np.random.default_rng(1))
+    assert all(exact.measure(p, jam)[0].power_dbm == pytest.approx(expected_dbm) for _ in range(20))
+    k = 10.0 ** (m.radio.rician_k_db / 10.0)
+    faded = BearingSensor(channel, 2.0, np.random.default_rng(1), fading_k_linear=k)
+    db = np.array([faded.measure(p, jam)[0].power_dbm for _ in range(4000)]) - expected_dbm
+    gain = 10.0 ** (db / 10.0)
+    assert np.mean(gain) == pytest.approx(1.0, abs=0.03)  # the Rician power gain has unit mean
+    assert np.var(gain) == pytest.approx((1.0 + 2.0 * k) / (1.0 + k) ** 2, rel=0.15)
