@@ -1,8 +1,8 @@
 """Resource bounds of a long flight: ``python -m bench.memory [--hours 2] [--speedup K]``.
 
 Flies one mission that legitimately takes about ``--hours`` of vehicle time
-(paper-no-jamming flown slowly, with long slots so the whole mission stays a short
-planning horizon, plus a static jammer for the tracker) at a high speedup, with
+(paper-no-jamming stretched and flown slowly, with long slots so the whole mission
+stays a short planning horizon, plus a static jammer for the tracker) at a high speedup, with
 the companion runtime in this process exactly as ``companion simulate`` runs it.
 A sampler thread records every ``--sample-s`` wall seconds:
 
@@ -52,29 +52,44 @@ PATH_M = 582.0
 MAX_SLOTS = 100  # horizon of the whole mission: warm replans stay ~20 ms, so a high speedup keeps up
 WARM_UP_S = 900.0  # vehicle seconds after take-off before the slope is measured
 SLOPE_BOUND_MB_PER_H = 5.0  # RSS growth per vehicle hour that counts as "flat", per process
+CRUISE_MPS = 0.5
 # A static jammer off the path (it does not block the SN) so the tracker works for the whole flight.
-FAR_JAMMER = {"id": "j1", "tx_power_mw": 200.0, "height_m": 30.0, "prior": [250.0, 330.0]}
-FAR_JAMMER_MOTION = {"type": "static", "position": [262.0, 318.0]}
+FAR_JAMMER: dict[str, Any] = {"id": "j1", "tx_power_mw": 200.0, "height_m": 30.0, "prior": [250.0, 330.0]}
+FAR_JAMMER_MOTION: dict[str, Any] = {"type": "static", "position": [262.0, 318.0]}
 
 
-def long_mission(hours: float, base: Path = BASE_MISSION) -> Mission:
-    """``base`` flown slowly enough to take about ``hours`` of vehicle time (a valid mission: only v_max,
-    a_max and the slot length change), with a jammer to track all the way.
+def long_mission(hours: float, base: Path = BASE_MISSION, *, v_max_mps: float = CRUISE_MPS) -> Mission:
+    """``base`` stretched so that flying it at ``v_max_mps`` takes about ``hours`` of vehicle time.
 
-    The planner plans the whole mission at once, so its length is set by the speed, not by a huge data
-    volume: long dwells need thousands of slots, which the planner does not solve feasibly (measured).
+    A valid mission: the horizontal geometry (start, goal, SN, obstacle centres and radii, the jammer)
+    is scaled by one factor, v_max is lowered, and the slot is lengthened so the whole mission stays
+    about MAX_SLOTS slots. The planner plans the whole mission at once, so the length comes from distance
+    and speed, not from a huge data volume (long dwells need thousands of slots, which it does not solve
+    feasibly). v_max stays above what the take-off wait allows for the climb (60 + 3 h s for h m).
     """
     total_s = hours * 3600.0
+    k = v_max_mps * total_s / PATH_M
     m = load_mission(base)
     doc = json.loads(m.model_dump_json())
-    doc["vehicle"]["v_max_mps"] = round(PATH_M / total_s, 5)
+
+    def xy(p: Sequence[float]) -> list[float]:
+        return [round(k * float(p[0]), 2), round(k * float(p[1]), 2), *[float(c) for c in p[2:]]]
+
+    doc["start"], doc["goal"] = xy(doc["start"]), xy(doc["goal"])
+    for sn in doc["sensors"]:
+        sn["position"] = xy(sn["position"])
+    for ob in doc["obstacles"]:
+        ob["center"], ob["radius_m"] = xy(ob["center"]), round(k * ob["radius_m"], 2)
+    doc["bounds"] = None
+    doc["vehicle"]["v_max_mps"] = v_max_mps
     doc["planner"]["slot_s"] = float(min(60.0, max(1.0, round(total_s / MAX_SLOTS))))
-    doc["jammers"] = [FAR_JAMMER]
-    doc.setdefault("sim", {})["jammer_motion"] = {"j1": FAR_JAMMER_MOTION}
+    doc["jammers"] = [{**FAR_JAMMER, "prior": xy(FAR_JAMMER["prior"])}]
+    doc.setdefault("sim", {})["jammer_motion"] = {"j1": {**FAR_JAMMER_MOTION,
+                                                         "position": xy(FAR_JAMMER_MOTION["position"])}}
     doc["name"] = f"{m.name}-{hours:g}h"
-    doc["description"] = (f"{m.name} at v_max {doc['vehicle']['v_max_mps']:g} m/s (about {hours:g} h of vehicle "
-                          f"time; memory-bound benchmark), {doc['planner']['slot_s']:g} s slots, one static jammer "
-                          "off the path.")
+    doc["description"] = (f"{m.name} stretched {k:.2f}x and flown at v_max {v_max_mps:g} m/s (about {hours:g} h "
+                          f"of vehicle time; memory-bound benchmark), {doc['planner']['slot_s']:g} s slots, one "
+                          "static jammer off the path.")
     return parse_mission(doc)
 
 
@@ -298,7 +313,7 @@ def _f(x: Any) -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m bench.memory", description=__doc__.splitlines()[0])
     p.add_argument("--hours", type=float, default=2.0, help="vehicle hours of the mission (default %(default)s)")
-    p.add_argument("--speedup", type=float, default=10.0, help="SITL speedup (default %(default)s)")
+    p.add_argument("--speedup", type=float, default=5.0, help="SITL speedup (default %(default)s)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     p.add_argument("--sample-s", type=float, default=2.0, help="wall seconds between samples")
     p.add_argument("--warm-up-s", type=float, default=WARM_UP_S, help="vehicle seconds of warm-up after take-off")

@@ -152,3 +152,21 @@ def test_failsafe_counts_and_table() -> None:
     assert doc["verdicts"] == {"completed": 1, "safe": 1} and [r["seed"] for r in doc["rows"]] == [0, 1]
     md = render_markdown(doc)
     assert "| 0 |" in md and "companion simulate x" in md and "1 completed, 1 in a safe state, 0 unsafe" in md
+
+
+def test_memory_mission_and_slope_helpers() -> None:
+    from bench.memory import analyse, long_mission, object_bytes, slope_per_hour
+
+    m = long_mission(2.0)
+    tour = [m.start[:2], *[s.position[:2] for s in m.sensors], m.goal[:2]]
+    straight_s = sum(math.dist(a, b) for a, b in itertools.pairwise(tour)) / m.vehicle.v_max_mps
+    assert 0.8 * 7200.0 < straight_s < 7200.0  # the flown path is a little longer (around the tower, the climb)
+    assert m.planner.slot_s == 60.0
+    # The climb at v_max fits the companion's take-off wait (60 + 3 h vehicle s).
+    assert m.takeoff_h_m / min(3.0, m.vehicle.v_max_mps) < 60.0 + 3.0 * m.takeoff_h_m
+    assert slope_per_hour([0.0, 1800.0, 3600.0], [10.0, 12.0, 14.0]) == pytest.approx(4.0)
+    assert math.isnan(slope_per_hour([0.0, 1.0], [1.0, 2.0]))
+    assert object_bytes({"a": np.zeros(1000)}) >= 8000
+    samples = [{"t_s": float(t), "phase": "TRANSIT", "rss_companion_kb": 100_000 + 10 * t} for t in range(0, 7200, 60)]
+    a = analyse(samples, warm_up_s=900.0)
+    assert a["rss_companion_mb"]["slope_per_h"] == pytest.approx(10 * 3600 / 1024, rel=1e-6)
