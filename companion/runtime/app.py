@@ -50,7 +50,7 @@ from companion.runtime.clock import VehicleClock
 from companion.runtime.guard import SetpointGuard
 from companion.runtime.phases import Event, EventLog, Phase, TransitionError
 from companion.runtime.planner_worker import PlannerWorker, ReplanFailure, ReplanOutcome
-from companion.runtime.setpoints import HoldSource, SetpointStreamer, SplineSource
+from companion.runtime.setpoints import HandoverSource, HoldSource, SetpointStreamer, SplineSource
 from companion.runtime.track_history import TrackHistory
 
 __all__ = ["Companion", "FlightOutcome", "RuntimeConfig"]
@@ -528,7 +528,8 @@ class Companion:
         self.plan_id += 1
         self.last_plan = res
         if self.streamer.enabled:
-            self.streamer.set_source(SplineSource(spline, plan_id=self.plan_id))
+            new = SplineSource(spline, plan_id=self.plan_id)
+            self.streamer.set_source(HandoverSource.between(self.streamer.source, new, start.t_s, self.clock.now()))
         return True
 
     def _planner_bits(self) -> np.ndarray:
@@ -618,7 +619,7 @@ class Companion:
         if st is None:
             return
         hover = VehicleState.at_rest([float(st.p[0]), float(st.p[1]), self.mission.takeoff_h_m], t_s=st.t_s)
-        outcome = await self.worker.replan(hover, self._planner_jammers(st.t_s), self._planner_bits())
+        outcome = await self.worker.replan(hover, self._planner_jammers(st.t_s), self._planner_bits(), remember=False)
         ms = outcome.wall_ms if isinstance(outcome, ReplanFailure) else outcome.result.stats.ms
         self.events.emit("replan", f"planner warmed up ({ms:.0f} ms)")
 

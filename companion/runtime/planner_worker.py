@@ -39,11 +39,16 @@ def _init_worker(mission_json: str) -> None:
 
 
 def _replan_in_worker(
-    state: VehicleState, jammers: list[JammerEstimate], bits_remaining: np.ndarray
+    state: VehicleState, jammers: list[JammerEstimate], bits_remaining: np.ndarray, remember: bool = True
 ) -> tuple[PlanResult | None, str | None, float]:
     t0 = time.perf_counter()
+    # A plan that will not be flown (the warm-up) must not become the next replan's warm start:
+    # shifted by the time it was never flown, it falls short and is padded into a long hover.
+    kept = getattr(_replanner, "last", None)
     try:
         result = _replanner.replan(state, jammers, bits_remaining)
+        if not remember and hasattr(_replanner, "last"):
+            _replanner.last = kept
     except Exception as exc:  # the worker must answer, whatever the planner did; the reason goes to the log
         tail = traceback.format_exc(limit=3).strip().splitlines()[-1]
         return None, f"planner raised {type(exc).__name__}: {tail}", (time.perf_counter() - t0) * 1e3
@@ -97,12 +102,17 @@ class PlannerWorker:
         bits_remaining: np.ndarray,
         *,
         timeout_s: float | None = None,
+        remember: bool = True,
     ) -> ReplanOutcome | ReplanFailure:
-        """One replan; ``timeout_s`` None waits as long as it takes (the caller judges lateness)."""
+        """One replan; ``timeout_s`` None waits as long as it takes (the caller judges lateness).
+
+        ``remember`` False: the result is not the next replan's warm start (a plan that is not flown).
+        """
         if self._pool is None:
             return ReplanFailure("planner worker not running", 0.0)
         loop = asyncio.get_running_loop()
-        fut = loop.run_in_executor(self._pool, _replan_in_worker, state, jammers, np.asarray(bits_remaining, float))
+        fut = loop.run_in_executor(self._pool, _replan_in_worker, state, jammers, np.asarray(bits_remaining, float),
+                                   remember)
         try:
             result, error, ms = await asyncio.wait_for(fut, timeout_s)
         except TimeoutError:

@@ -25,7 +25,14 @@ from companion.frames import FrameMap
 from companion.link.dialect import uavdc as mavlink
 from companion.runtime.guard import SetpointGuard
 
-__all__ = ["TYPE_MASK_POS_VEL_ACC_YAW", "HoldSource", "SetpointSource", "SetpointStreamer", "SplineSource"]
+__all__ = [
+    "TYPE_MASK_POS_VEL_ACC_YAW",
+    "HandoverSource",
+    "HoldSource",
+    "SetpointSource",
+    "SetpointStreamer",
+    "SplineSource",
+]
 
 # Spec §4: position + velocity + acceleration with yaw; ignore yaw rate (bit 11).
 TYPE_MASK_POS_VEL_ACC_YAW = 2048
@@ -54,6 +61,38 @@ class SplineSource:
 
     def at(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]:
         return self.spline.evaluate(t_s)
+
+
+@dataclass(frozen=True, slots=True)
+class HandoverSource:
+    """The current source until ``switch_t_s``, then the next one.
+
+    A replan is planned from the commanded state a lead ahead (``switch_t_s``) and may
+    arrive before that time; switching at once would send the new plan's start state
+    early, a jump of up to v·lead. Handing over at the plan's start is seamless: the new
+    plan starts exactly from the state the current one commands then.
+    """
+
+    current: SetpointSource
+    next: SetpointSource
+    switch_t_s: float
+
+    @classmethod
+    def between(cls, current: SetpointSource | None, nxt: SetpointSource, switch_t_s: float,
+                now_s: float) -> SetpointSource:  # fmt: skip
+        """``nxt`` from ``switch_t_s`` on; ``current`` until then (handovers already due are collapsed)."""
+        while isinstance(current, HandoverSource) and now_s >= current.switch_t_s:
+            current = current.next
+        if current is None or now_s >= switch_t_s:
+            return nxt
+        return cls(current, nxt, switch_t_s)
+
+    @property
+    def near_ground_ok(self) -> bool:
+        return self.current.near_ground_ok and self.next.near_ground_ok
+
+    def at(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]:
+        return self.current.at(t_s) if t_s < self.switch_t_s else self.next.at(t_s)
 
 
 @dataclass(frozen=True, slots=True)

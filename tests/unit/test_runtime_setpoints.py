@@ -110,3 +110,43 @@ def test_vehicle_clock_syncs_to_boot_time_and_resyncs_on_reboot() -> None:
     c.observe_boot_ms(1_000)  # the autopilot rebooted
     assert c.now() == pytest.approx(1.0) and c.resyncs == 1
     assert math.isclose(c.wall_s(4.0), 2.0)
+
+
+def test_a_plan_that_arrives_early_takes_over_at_its_start_time() -> None:
+    """Regression: a new plan adopted before its start time sent its start state early (a jump of v·lead)."""
+    from companion.runtime.setpoints import HandoverSource
+
+    old = SplineSource(UniformBSpline.from_points(np.array([[0.0, 0, 30], [10, 0, 30], [20, 0, 30], [30, 0, 30]]),
+                                                  0.0, 1.0))
+    new = SplineSource(UniformBSpline.from_points(np.array([[20.0, 0, 30], [20, 10, 30], [20, 20, 30]]), 2.0, 1.0))
+    src = HandoverSource.between(old, new, switch_t_s=2.0, now_s=1.0)
+    assert src.at(1.5) == old.at(1.5)
+    assert src.at(2.5) == new.at(2.5)
+    assert not src.near_ground_ok
+    # Already past the start: the new plan at once; a pending handover that fell due is collapsed.
+    assert HandoverSource.between(old, new, switch_t_s=2.0, now_s=2.0) is new
+    newer = SplineSource(UniformBSpline.from_points(np.array([[20.0, 20, 30], [30, 20, 30]]), 3.5, 1.0))
+    chained = HandoverSource.between(src, newer, switch_t_s=3.5, now_s=3.0)
+    assert isinstance(chained, HandoverSource) and chained.current is new and chained.next is newer
+    assert HandoverSource.between(None, new, switch_t_s=9.0, now_s=0.0) is new
+
+
+_NO_JAMMING = load_mission(Path(__file__).resolve().parents[2] / "missions" / "paper-no-jamming.json")
+
+
+async def test_the_warm_up_plan_is_not_the_next_warm_start() -> None:
+    """Regression: the plan made while climbing was never flown, yet the first replan started from it."""
+    from companion.planning.types import VehicleState
+    from companion.runtime import planner_worker
+    from companion.runtime.planner_worker import PlannerWorker, ReplanOutcome
+
+    mission = _NO_JAMMING
+    bits = np.array([s.data_bits for s in mission.sensors], dtype=float)
+    hover = VehicleState.at_rest(mission.start, t_s=5.0)
+    async with PlannerWorker(mission, in_process=True) as worker:
+        first = await worker.replan(hover, [], bits, remember=False)
+        assert isinstance(first, ReplanOutcome) and first.result.feasible
+        assert planner_worker._replanner.last is None
+        second = await worker.replan(hover, [], bits)
+        assert isinstance(second, ReplanOutcome) and second.result.feasible
+        assert planner_worker._replanner.last is second.result
