@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.errors import SolverFailed
 from companion.mission import Mission, load_mission
 from companion.planning.dynamics import rollout
 from companion.planning.initial_path import build_initial_path
@@ -140,3 +141,22 @@ def test_sca_with_the_condensed_cache_matches_the_sparse_sca() -> None:
     assert dense.iterations == sparse.iterations
     assert dense.solution.objective == pytest.approx(sparse.solution.objective, rel=1e-3)
     assert np.max(np.abs(dense.solution.p - sparse.solution.p)) < 0.5
+
+
+def test_cache_falls_back_to_the_sparse_model_when_the_active_set_method_fails(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    problem, lin, _, _ = _first(load_mission(DYNAMIC))
+    cache = SolverCache("daqp")
+    solver = cache.get(problem)
+    assert isinstance(solver, CondensedWithFallback)
+
+    def cycling(*_args: object) -> None:
+        raise SolverFailed("condensed subproblem (daqp): exit flag -2")
+
+    monkeypatch.setattr(solver.condensed, "solve", cycling)
+    sol = solver.solve(problem, lin)
+    assert solver.fallbacks == 1 and cache.builds == 1  # one sparse structure, used once
+    ref = FastSubproblemSolver(problem).solve(problem, lin)
+    assert sol.objective == pytest.approx(ref.objective, rel=1e-6)
+    assert not solver.last_infeasible
