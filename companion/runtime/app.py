@@ -641,7 +641,7 @@ class Companion:
             if age > cfg.telemetry_timeout_s:
                 if self._telemetry_lost_since is None:
                     self._telemetry_lost_since = self.clock.now() - age
-                    self._resume_phase = phase if phase in (Phase.COLLECT, Phase.TRANSIT) else None
+                    self._resume_phase = phase if phase in (Phase.COLLECT, Phase.TRANSIT, Phase.TAKEOFF) else None
                     c = self.streamer.commanded
                     if c is not None and self.streamer.enabled:
                         self.streamer.set_source(HoldSource(c.p, near_ground_ok=phase == Phase.TAKEOFF))
@@ -656,7 +656,14 @@ class Companion:
             if self._telemetry_lost_since is not None:
                 self.events.emit("link", "telemetry back")
                 self._telemetry_lost_since = None
-                if self.events.phase == Phase.HOLD and self._resume_phase is not None:
+                if self.events.phase == Phase.HOLD and self._resume_phase is Phase.TAKEOFF:
+                    st = self.measured_state()
+                    if st is not None and self.streamer.enabled:
+                        # The take-off is still waiting for its height: climb on from here.
+                        climb = self._vertical_spline(st, self.mission.takeoff_h_m)
+                        self.streamer.set_source(SplineSource(climb, near_ground_ok=True))
+                    self.events.enter(Phase.TAKEOFF, "resuming the climb after telemetry loss")
+                elif self.events.phase == Phase.HOLD and self._resume_phase is not None:
                     self.events.enter(self._resume_phase, "resuming after telemetry loss")
                     self._replan_now.set()
             mode = self._mode()
@@ -679,7 +686,13 @@ class Companion:
         assert self.streamer is not None
         st = self.measured_state()
         if st is not None:
-            self.streamer.set_source(HoldSource((float(st.p[0]), float(st.p[1]), float(st.p[2]))))
+            if self.events.phase == Phase.TAKEOFF:
+                # Lost mid-climb: climb on from here (a plain hold below h_min is refused by the guard,
+                # and the take-off would wait for a height it is never sent to).
+                climb = self._vertical_spline(st, self.mission.takeoff_h_m)
+                self.streamer.set_source(SplineSource(climb, near_ground_ok=True))
+            else:
+                self.streamer.set_source(HoldSource((float(st.p[0]), float(st.p[1]), float(st.p[2]))))
         self.streamer.enabled = True
         await asyncio.sleep(self.clock.wall_s(1.2))
         try:

@@ -35,7 +35,7 @@ ALLOWED: dict[Phase, set[Phase]] = {
     Phase.TAKEOFF: {Phase.COLLECT, Phase.TRANSIT} | _SAFE,
     Phase.COLLECT: {Phase.TRANSIT, Phase.COLLECT} | _SAFE,
     Phase.TRANSIT: {Phase.COLLECT, Phase.TRANSIT} | _SAFE,
-    Phase.HOLD: {Phase.COLLECT, Phase.TRANSIT} | _SAFE,
+    Phase.HOLD: {Phase.TAKEOFF, Phase.COLLECT, Phase.TRANSIT} | _SAFE,  # resume what was held
     Phase.LAND: {Phase.DONE, Phase.ABORT, Phase.HOLD, Phase.RTL},
     Phase.RTL: {Phase.DONE, Phase.ABORT, Phase.LAND, Phase.HOLD},
     Phase.ABORT: {Phase.DONE, Phase.RTL, Phase.LAND},

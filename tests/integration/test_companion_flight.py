@@ -139,6 +139,43 @@ async def test_uplink_dropped_3s_vehicle_holds_companion_reengages_and_completes
     assert outcome.completed, (outcome.reason, events[-10:])
 
 
+async def _wait_climbing(sitl: Sitl, companion: Companion, above_m: float) -> None:
+    await _wait_phase(companion, {Phase.TAKEOFF})
+    await sitl.wait_for(lambda t: t.armed and t.position_xyh[2] > above_m, 60.0)
+
+
+async def test_offboard_lost_mid_climb_climbs_on_and_completes(tmp_path: Path) -> None:
+    """Regression: re-engaging during the take-off held the vehicle below h_min (the guard refused the hold)
+    and the take-off timed out into ABORT."""
+    mission = load_mission(MISSIONS / "paper-no-jamming.json")
+
+    async def inject(sitl: Sitl, companion: Companion, task: Any) -> None:
+        await _wait_climbing(sitl, companion, 4.0)
+        sitl.faults.drop_up_for(2.5)
+        await sitl.wait_for(lambda t: t.mode != "OFFBOARD", 5.0)
+
+    outcome, companion, _ = await _fly(mission, tmp_path, inject)
+    events = _kinds(companion)
+    assert any("fell back" in e for e in events), events
+    assert not any("below h_min" in e for e in events), events
+    assert outcome.completed, (outcome.reason, events[-10:])
+
+
+async def test_telemetry_lost_mid_climb_holds_then_climbs_on_and_completes(tmp_path: Path) -> None:
+    """Regression: a telemetry loss during the take-off ended in HOLD with nothing to resume."""
+    mission = load_mission(MISSIONS / "paper-no-jamming.json")
+
+    async def inject(sitl: Sitl, companion: Companion, task: Any) -> None:
+        await _wait_climbing(sitl, companion, 4.0)
+        sitl.block_telemetry(3.0)  # > telemetry_timeout_s (1.5 s), < rtl_after_s (10 s)
+
+    outcome, companion, _ = await _fly(mission, tmp_path, inject)
+    events = _kinds(companion)
+    assert any("TAKEOFF -> HOLD" in e for e in events), events
+    assert any("HOLD -> TAKEOFF" in e for e in events), events
+    assert outcome.completed, (outcome.reason, events[-10:])
+
+
 async def test_telemetry_lost_holds_then_rtl(tmp_path: Path) -> None:
     mission = load_mission(MISSIONS / "paper-no-jamming.json")
     phases: list[Phase] = []
