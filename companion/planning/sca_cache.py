@@ -31,6 +31,10 @@ CacheBackend = Literal["daqp", "piqp", "osqp"]
 # condition number grows like N⁶ (measured on the first subproblem of every mission: positions
 # within 1e-2 m of the sparse model up to N = 241, 6e-2 m at N = 296, Cholesky failing at 449).
 CONDENSED_MAX_SLOTS = 200
+# Variables x rows above which a cold start that needs the slacks goes to sparse PIQP (measured:
+# N = 100 with 8 SNs ~1000 DAQP iterations, 166 ms, against 88 ms; N = 76 with one SN 36 ms
+# against ~20 ms but cheaper overall when the next iterations stay warm from DAQP's own set).
+COLD_SOFT_LIMIT = 1_000_000
 
 
 class CondensedWithFallback:
@@ -38,6 +42,7 @@ class CondensedWithFallback:
 
     def __init__(self, problem: ScaProblem, cache: SolverCache) -> None:
         self.condensed = CondensedSubproblemSolver(problem)
+        self.condensed.cold_soft_limit = COLD_SOFT_LIMIT
         self._cache = cache
         self.last_infeasible = False
         self.fallbacks = 0
@@ -49,14 +54,20 @@ class CondensedWithFallback:
         try:
             sol = self.condensed.solve(problem, lin)
         except SolverFailed:
-            # Cycling or a numerically poor active set: the interior-point model decides.
-            self.fallbacks += 1
-            self.condensed.forget()
+            # A large cold start with slacks (left to the interior point, whose active set then
+            # starts the next solve), cycling or a numerically poor active set.
+            gave_up = self.condensed.last_gave_up
+            if not gave_up:
+                self.fallbacks += 1
+                self.condensed.forget()
             sparse = self._cache.sparse(problem)
             try:
-                return sparse.solve(problem, lin)
+                sol = sparse.solve(problem, lin)
             finally:
                 self.last_infeasible = sparse.last_infeasible
+            if gave_up:
+                self.condensed.seed(problem, lin, sol)
+            return sol
         self.last_infeasible = False
         return sol
 

@@ -287,6 +287,10 @@ class CondensedSubproblemSolver:
         self.last_rounds = 0  # working-set rounds of the last solve
         self.last_rows = 0  # rows in the last working set
         self.last_infeasible = False
+        self.last_gave_up = False  # the last solve was a large cold start left to the caller
+        # Give a cold start that needs the slacks back (SolverFailed, ``last_gave_up``) when
+        # variables x catalogue rows exceed this; None: always solve it.
+        self.cold_soft_limit: int | None = None
         self.last_soft = False  # the last solve was the QP with the slacks
         self._slacks_needed = False  # ... and some slack was positive: start with it next time
 
@@ -311,6 +315,31 @@ class CondensedSubproblemSolver:
             return
         self._active = _shift_codes(self._active, slots)
         self._active_upper = _shift_codes(self._active_upper, slots)
+
+    def seed(self, problem: ScaProblem, lin: Linearization, sol: QpSolution, rel_tol: float = 1e-5) -> None:
+        """Keep the active set of another solver's solution of this subproblem (an interior point's)."""
+        n, k_sn = self.n_slots, self.n_sensors
+        key = _limits_key(problem)
+        if self._static is None or self._static[0] != key:
+            self._static = (key, _static_rows(problem))
+        cat = _catalogue(problem, lin, self._static[1])
+        slack = np.concatenate([sol.slack_obstacle[1:], sol.slack_rate, sol.slack_data])
+        val = self._values(cat, np.stack([sol.p[1:], sol.v[1:], sol.a[1:]]), slack)
+        scale = 1.0 + np.minimum(np.abs(cat.lower), np.abs(cat.upper))
+        free = cat.kind != EQ
+        at_lo = free & (np.abs(val - cat.lower) <= rel_tol * scale)
+        at_up = free & (np.abs(val - cat.upper) <= rel_tol * scale) & ~at_lo
+        data_val = np.einsum("kni,ni->k", cat.data_coef, sol.p[1:]) + slack[n + k_sn + cat.data_sn]
+        data_at = np.abs(data_val - cat.data_lower) <= rel_tol * (1.0 + np.abs(cat.data_lower))
+        self._slacks_needed = bool(np.any(slack > SLACK_ZERO))
+        codes = cat.code
+        active = [codes[at_lo | at_up], _code(DATA, 0, cat.data_sn[data_at])]
+        if self._slacks_needed:
+            j_s = np.arange(slack.size)
+            at_bound = np.abs(slack - cat.slack_lower) <= SLACK_ZERO
+            active.append(_code(SLACK, np.where(j_s < n, j_s + 1, 0), np.where(j_s < n, 0, j_s - n + 1))[at_bound])
+        self._active = np.concatenate(active)
+        self._active_upper = codes[at_up]
 
     def inherit(self, other: CondensedSubproblemSolver) -> None:
         """Start from another horizon's kept active set (rows beyond this horizon never match)."""
@@ -380,6 +409,15 @@ class CondensedSubproblemSolver:
             limit = COLD_HARD_ITER_LIMIT if self._active.size == 0 else None
             y = self._solve_hard(problem, cat, off, mats, r_inv, f_jerk, limit)
             iters = self.last_iterations
+        self.last_gave_up = False
+        if y is None and self._active.size == 0 and self.cold_soft_limit is not None:
+            size = (4 * n + 2 * k_sn) * (cat.kind.size + cat.data_sn.size)
+            if size > self.cold_soft_limit:
+                # From nothing, the QP with the slacks costs an active-set method ~1000 iterations,
+                # each O(variables x working rows): the caller's interior-point model is cheaper
+                # for a large one, and ``seed`` takes the active set of its solution.
+                self.last_gave_up = True
+                raise SolverFailed("condensed subproblem: a large cold start that needs the slacks")
         if y is None:
             jerk, slack = self._solve_soft(problem, cat, off, mats, r_inv, f_jerk, pivot)
             self.last_iterations += iters

@@ -160,3 +160,36 @@ def test_cache_falls_back_to_the_sparse_model_when_the_active_set_method_fails(
     ref = FastSubproblemSolver(problem).solve(problem, lin)
     assert sol.objective == pytest.approx(ref.objective, rel=1e-6)
     assert not solver.last_infeasible
+
+
+def test_seeding_from_the_interior_point_solution_starts_the_active_set_method_warm() -> None:
+    problem, lin, _, _ = _first(load_mission(DYNAMIC))
+    cold = CondensedSubproblemSolver(problem)
+    cold.solve(problem, lin)
+    sparse = FastSubproblemSolver(problem).solve(problem, lin)
+    seeded = CondensedSubproblemSolver(problem)
+    seeded.seed(problem, lin, sparse)
+    sol = seeded.solve(problem, lin)
+    assert seeded.last_iterations < cold.last_iterations / 2
+    assert np.max(np.abs(sol.p - sparse.p)) < 0.05
+
+
+def test_a_large_cold_start_with_slacks_is_left_to_the_sparse_model() -> None:
+    problem, lin, _, _ = _first(load_mission(DYNAMIC))
+    rows = slice(-4, -1)  # an unreachable obstacle row near the goal: the slacks are needed
+    rhs = lin.obs_rhs.copy()
+    rhs[rows, 0] += 500.0
+    act = lin.obs_active.copy()
+    act[rows, 0] = True
+    lam_xy = lin.lam_xy.copy()
+    lam_xy[rows, 0] = 0.0
+    hard = replace(lin, obs_rhs=rhs, obs_active=act, lam_xy=lam_xy, lam_z=1.0 - lam_xy)
+    cache = SolverCache("daqp")
+    solver = cache.get(problem)
+    assert isinstance(solver, CondensedWithFallback)
+    solver.condensed.cold_soft_limit = 1  # every cold start with slacks is "large"
+    first = solver.solve(problem, hard)
+    assert solver.condensed.last_gave_up and solver.fallbacks == 0 and cache.builds == 1
+    second = solver.solve(problem, hard)  # warm from the seeded active set, by DAQP
+    assert not solver.condensed.last_gave_up and solver.condensed.last_soft
+    assert second.objective == pytest.approx(first.objective, rel=1e-4)
