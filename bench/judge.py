@@ -14,6 +14,7 @@ Every failed condition gives one :class:`Failure`: a short ``category`` to group
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -69,7 +70,9 @@ def judge(summary: Mapping[str, Any] | None, error: str | None, expected_servabl
     if not summary.get("completed"):
         why = f"outcome '{summary.get('outcome')}', final phase {summary.get('final_phase')}"
         more = _telling(summary)
-        failures.append(Failure(f"not completed: {summary.get('outcome')}", why + (f"; {more}" if more else "")))
+        # Numbers (timeouts, heights) would split one reason into many groups.
+        reason = re.sub(r"\d+(\.\d+)?", "#", str(summary.get("outcome")))
+        failures.append(Failure(f"not completed: {reason}", why + (f"; {more}" if more else "")))
     clearance = summary.get("min_clearance_m")
     violated = isinstance(clearance, int | float) and clearance < 0.0
     if violated:

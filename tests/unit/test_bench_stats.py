@@ -116,6 +116,9 @@ def test_judge_success_and_each_failure_category() -> None:
                 {"sn1": True})
     cats = [f.category for f in bad.failures]
     assert cats == ["not completed: telemetry lost", "clearance violated", "data shortfall (servable SN)"]
+    timeout = judge(summary(completed=False, outcome="timed out after 25.14 s waiting for take-off to 21.9 m"), None,
+                    {"sn1": True})
+    assert timeout.failures[0].category == "not completed: timed out after # s waiting for take-off to # m"
     assert bad.shortfall_bits == 150_000 and bad.clearance_violated
     assert "setpoint refused" in bad.failures[0].detail
     # Unservable by ground truth: reported unservable is a success, reported servable is not.
