@@ -213,6 +213,9 @@ def plan_from_state(
     With ``early_accept`` every SCA run (and compression trial) stops at the
     first iterate that passes the exact check instead of iterating to the
     tolerance: for receding-horizon replans, which keep iterating from it.
+    Without it, a plan that is compressed afterwards also stops at its first
+    feasible iterate (only its horizon is kept), the compression trials too, and
+    the plan kept is then iterated to the tolerance once at its final horizon.
     When the warm start fails the exact check and ``warm_retry_iters`` > 0,
     the second attempt runs that many more iterations from its solution
     (counted in ``retries``) before falling back to the initial path.

@@ -1,11 +1,13 @@
 """Receding-horizon replanning, Algorithm 5 (errata: loop *while* ‖p - goal‖ > ζ; calls Algorithm 4).
 
-A :class:`Replanner` is built once per mission and keeps the fast solver's
-sparse structures (a structure built for N slots serves every shorter horizon,
-so the shrinking horizon of a flight reuses it). Each :meth:`Replanner.replan`:
+A :class:`Replanner` is built once per mission and keeps its subproblem solvers
+(:class:`~companion.planning.sca_cache.SolverCache`, backend ``daqp``: the
+condensed QP, whose active set — shifted by the elapsed slots — starts the next
+replan's solve; sparse PIQP structures as its fallback). Each :meth:`Replanner.replan`:
 
-1. rebuilds the initial path (Algorithms 1-3) from the measured state, with the
-   corridors cut against the jammer estimates inflated by ``radius_m``;
+1. cuts the corridors (Algorithm 1) against the jammer estimates inflated by
+   ``radius_m``; the initial path (Algorithms 2-3) is rebuilt only when the
+   warm start fails;
 2. warm-starts the SCA from the last solution shifted by the elapsed slots
    (when it is still a valid guess) and runs a few SCA iterations;
 3. checks the result exactly. It never raises on infeasibility: the result has

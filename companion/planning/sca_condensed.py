@@ -36,6 +36,14 @@ the penalties (the KKT conditions of the penalised QP then hold with zero
 slacks), which is checked. Otherwise the QP with the slacks is solved; they get
 a tiny quadratic weight there (an active-set method needs a positive definite
 Hessian), and the objective reported is the subproblem's own.
+
+Cold starts (no kept active set) are where an active-set method is weakest: the
+hard QP is skipped when the reference already misses the data rows and capped
+at COLD_HARD_ITER_LIMIT iterations otherwise, and with ``cold_soft_limit`` set
+a large cold start that needs the slacks is handed back to the caller (the
+cache's sparse interior-point model solves it and :meth:`seed` keeps the active
+set of that solution). The condensed Hessian's conditioning grows like N⁶, so
+the cache uses this form only up to a few hundred slots.
 """
 
 from __future__ import annotations

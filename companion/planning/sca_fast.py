@@ -13,6 +13,11 @@ subproblem): PIQP ~ 30 interior-point iterations, ~15-20 ms on the 2-core test
 machine, matching the CVXPY/Clarabel reference to 1e-3 m; OSQP (kept as an
 option) needed ~2500 ADMM iterations and still ended metres away from the
 reference; PIQP's multistage KKT solver was ~3x slower on this layout.
+The planner's default is now the condensed form
+(:mod:`~companion.planning.sca_condensed`, via
+:mod:`~companion.planning.sca_cache`); this sparse model is its fallback, the
+solver for horizons too long for the condensed form's conditioning, and the
+``piqp``/``osqp`` backends.
 """
 
 from __future__ import annotations
