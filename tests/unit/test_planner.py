@@ -116,12 +116,15 @@ def test_reference_solver_plan_agrees_with_fast(plans: dict[str, tuple[Mission, 
     assert np.max(np.abs(ref.trajectory.p - fast.trajectory.p)) < 1.0
 
 
-def test_astar_and_unknown_options_raise_planning_error() -> None:
+def test_unknown_options_raise_planning_error() -> None:
     m = load_mission(MISSION_DIR / "paper-data-0.json")
-    with pytest.raises(PlanningError, match="astar"):
-        plan_mission(m, initializer="astar")
+    with pytest.raises(PlanningError, match="dwa"):
+        plan_mission(m, initializer="dwa")  # a local planner: no global plan
+    with pytest.raises(PlanningError, match="bogus"):
+        plan_mission(m, initializer="bogus")
     with pytest.raises(PlanningError):
         plan_mission(m, solver="nope")
+    assert plan_mission(m, initializer="astar").stats.initializer == "astar"
 
 
 def test_jammer_without_position_is_absent_with_a_note() -> None:
