@@ -181,6 +181,39 @@ def true_clearance_m(out: Path) -> float | None:
     return float(np.min(clearance_margin_m(p, mission)))
 
 
+def clearance_detail(out: Path) -> str:
+    """Where and when the true track came closest, and the largest setpoint step in the 5 s before.
+
+    A setpoint step of tens of metres there means the vehicle was chasing a jump in its commands.
+    """
+    from companion.mission import load_mission
+    from companion.planning.obstacles import point_margins_m
+    from companion.review.record import load_record
+    from companion.review.tlog_reader import read_tlog
+
+    mission = load_mission(out / "mission.json")
+    track = load_record(out, mission=mission).track
+    if track is None or not mission.obstacles or len(track.t_s) == 0:
+        return ""
+    g = mission.sim.faults.gps_glitch if mission.sim is not None else None
+    p = track.p if g is None else unglitch(track.t_s, track.p, g.start_s, g.duration_s, g.offset_m)
+    margins = point_margins_m(p, mission)
+    i = int(np.argmin(margins.min(axis=1)))
+    t, ob = float(track.t_s[i]), mission.obstacles[int(np.argmin(margins[i]))].id
+    text = f"closest at t = {t:.1f} s to {ob}"
+    sp = read_tlog(out / "flight.tlog", ["SET_POSITION_TARGET_LOCAL_NED"]).get("SET_POSITION_TARGET_LOCAL_NED")
+    if sp is not None:
+        ts = sp["time_boot_ms"] / 1e3
+        sel = (ts >= t - 5.0) & (ts <= t)
+        if int(np.sum(sel)) > 1:
+            xy = np.column_stack([sp["x"][sel], sp["y"][sel]]).astype(float)
+            step = float(np.max(np.linalg.norm(np.diff(xy, axis=0), axis=1)))
+            text += f", largest setpoint step in the 5 s before {step:.0f} m"
+    if g is not None:
+        text += f" (GPS glitch {g.start_s:.0f}-{g.start_s + g.duration_s:.0f} s)"
+    return text
+
+
 def unglitch(t_s: np.ndarray, p: np.ndarray, start_s: float, duration_s: float,
              offset_m: Sequence[float]) -> np.ndarray:
     """Reported positions less a glitch offset where it was on.
@@ -260,6 +293,9 @@ def fly_one(plan: FaultPlan, records: Path, *, speedup: float) -> dict[str, Any]
         with contextlib.suppress(Exception):
             error = f"{error}; last events: {' / '.join(companion_texts(out))}"
     verdict = classify(summary, error, end)
+    if verdict.state == "obstacle":
+        with contextlib.suppress(Exception):
+            verdict = Verdict(verdict.kind, verdict.state, f"{verdict.reason}; {clearance_detail(out)}")
     s = summary or {}
     row: dict[str, Any] = {
         "seed": plan.seed, "mission": plan.mission, "autopilot": plan.autopilot, "kinds": list(plan.kinds()),
@@ -382,6 +418,14 @@ def render_markdown(doc: dict[str, Any]) -> str:
 def _refresh(row: dict[str, Any]) -> dict[str, Any]:
     """A row of an earlier version: add what the companion said last when there is no summary."""
     out = Path(row["record"])
+    err = row.get("error") or ""
+    if err.startswith("companion crashed: ") and " (" in err:  # an older row kept the traceback's tail
+        head, _, rest = err.partition(" (")
+        row["error"] = head + (rest[rest.index("; last events"):] if "; last events" in rest else "")
+        row["reason"] = f"no summary: {row['error']}"
+    if row.get("verdict") == "unsafe" and row.get("state") == "obstacle" and "closest at" not in row["reason"]:
+        with contextlib.suppress(Exception):
+            row["reason"] = f"{row['reason']}; {clearance_detail(out)}"
     if row.get("error") and "last events" not in row["error"] and out.exists():
         with contextlib.suppress(Exception):
             row["error"] = f"{row['error']}; last events: {' / '.join(companion_texts(out))}"
