@@ -90,9 +90,10 @@ def build_cells(rows: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str], Cell
     return {k: aggregate(v) for k, v in by_cell.items()}
 
 
-def claims_markdown(claims: Sequence[Claim]) -> str:
-    lines = ["| claim | verdict | measured |", "|---|---|---|"]
-    lines += [f"| {md_cell(c.statement)} | **{c.verdict}** | {md_cell(c.detail)} |" for c in claims]
+def claims_markdown(claims: Sequence[Claim], clean: Sequence[Claim]) -> str:
+    lines = ["| claim | verdict | measured | without machine-starved flights |", "|---|---|---|---|"]
+    lines += [f"| {md_cell(c.statement)} | **{c.verdict}** | {md_cell(c.detail)} | {c2.verdict}: {md_cell(c2.detail)} |"
+              for c, c2 in zip(claims, clean, strict=True)]
     return "\n".join(lines) + "\n"
 
 
@@ -146,13 +147,15 @@ def report(rows: Sequence[Mapping[str, Any]], *, config: Mapping[str, Any], out:
     env_rows = [(m, p, cells[(m, p)]) for m, p in order if m in ENVIRONMENTS.values()]
     data_rows = [(m, p, cells[(m, p)]) for m, p in order if m in DATA_MISSIONS]
     claims = check_claims(cells)
+    # The same claims on the flights without starvation signs: what the planners did, not the machine.
+    clean = check_claims(build_cells([r for r in rows if r.get("summary") and not starvation_signs(r["summary"])]))
     fig_notes = overlay_figures(rows, figures) if figures is not None else []
     md = [f"# Closed-loop comparison ({config['seeds']} seeds per cell, speedup {config['speedup']:g})\n",
           "Mean ± std over seeds; time, bits and energy over completed flights only; clearance and replan "
           "time over every flight with a summary.\n",
           "## Environments × planners\n", markdown_table(env_rows),
           "\n## Data volume (CFC, dynamic jamming)\n", markdown_table(data_rows),
-          "\n## The paper's claims\n", claims_markdown(claims),
+          "\n## The paper's claims\n", claims_markdown(claims, clean),
           "\n## Flights that did not complete\n", failures_markdown(rows),
           "\n## Flights with machine-starvation signs\n", starved_markdown(rows)]
     text = "\n".join(md)
@@ -160,6 +163,7 @@ def report(rows: Sequence[Mapping[str, Any]], *, config: Mapping[str, Any], out:
         "config": dict(config),
         "cells": [{"mission": m, "planner": p, **cells[(m, p)].as_dict()} for m, p in order],
         "claims": [c.as_dict() for c in claims],
+        "claims_without_starved_flights": [c.as_dict() for c in clean],
         "flights": [{"key": r["key"], **r.get("meta", {}), "wall_s": r.get("wall_s"), "error": r.get("error"),
                      "out": r.get("out"),
                      "outcome": (r.get("summary") or {}).get("outcome"),
