@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.errors import UavdcError
 from companion.mission import Mission, parse_mission
 
 __all__ = ["FlightRecord", "fly", "with_overrides"]
@@ -57,6 +56,6 @@ def fly(mission: Mission, out: Path, *, speedup: float = 10.0, autopilot: str = 
     try:
         _, summary = simulate(path, mission, out, speedup=speedup, autopilot=autopilot, progress=None,
                               sitl_args=sitl_args, planner_in_process=planner_in_process)
-    except (UavdcError, OSError) as exc:
+    except Exception as exc:  # a benchmark records a broken flight (with why) and goes on to the next
         return FlightRecord(out, None, f"{type(exc).__name__}: {exc}", time.perf_counter() - t0)
     return FlightRecord(out, summary, None, time.perf_counter() - t0)

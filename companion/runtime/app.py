@@ -23,6 +23,7 @@ sent as STATUSTEXT so it is in the tlog, and offered to the ground link).
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import dataclasses
 import itertools
@@ -64,6 +65,7 @@ GOAL_SPEED_MPS = 0.6
 # Replans start from the commanded state this far ahead (vehicle s), so the new spline is ready before
 # it starts; the lead grows with the measured replan latency (a slow machine or a sped-up SITL).
 REPLAN_LEAD_S = 0.25
+SOLVE_MS_KEPT = 1000  # recent replan solve times kept for status (the planner log has them all)
 BEARING_STAMP_TRUST_S = 2.0  # vehicle s: a bearing stamp further from now is not on the vehicle clock
 REPLAN_LEAD_MAX_S = 3.0
 # A plan adopted this long after its start still continues the commanded state closely (jerk·dt³/6).
@@ -137,7 +139,7 @@ class Companion:
         self.plan_id = 0
         self.replans = 0
         self.replans_failed = 0
-        self.solve_ms: list[float] = []
+        self.solve_ms: collections.deque[float] = collections.deque(maxlen=SOLVE_MS_KEPT)
         self.mode: VehicleMode | None = None
         self._in_control = False  # True once the vehicle is in OFFBOARD/GUIDED by our request
         self._mode_change_expected = False
@@ -192,7 +194,7 @@ class Companion:
         return self
 
     async def __aexit__(self, *exc: object) -> None:
-        for t in self._tasks:
+        for t in list(self._tasks):
             t.cancel()
         await self._stack.__aexit__(*exc)  # type: ignore[arg-type]
 
@@ -200,6 +202,8 @@ class Companion:
         assert self._group is not None
         task = self._group.create_task(coro, name=name)
         self._tasks.append(task)
+        # Finished tasks are dropped: a long flight spawns re-engages, replans-now, ... without bound.
+        task.add_done_callback(lambda t: self._tasks.remove(t) if t in self._tasks else None)
         return task
 
     # ------------------------------------------------------------------ events

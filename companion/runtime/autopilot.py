@@ -13,7 +13,9 @@ armed in GUIDED; position targets need no pre-stream.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -54,6 +56,8 @@ class Commander(Protocol):
     async def command_long(self, target: tuple[int, int], command: int, params: Any = (), *,
                            timeout_s: float = 1.0, retries: int = 3) -> Any: ...
 
+    def latest(self, msg_type: str, *, system: int | None = None, component: int | None = None) -> Any: ...
+
 
 class Autopilot(Protocol):
     @property
@@ -72,12 +76,55 @@ class Autopilot(Protocol):
     async def hold(self, link: Commander) -> None: ...
 
 
+# Attempts of a command (COMMAND_LONG resent with confirmation 0, 1, ...): at 30 % loss each way a
+# round trip fails half the time, and 4 attempts still failed 7 % of commands.
+COMMAND_RETRIES = 6
+# After a command was refused or not acknowledged: how long (wall s) to look for its effect in telemetry.
+CONFIRM_WAIT_S = 2.5
+
+
 async def _command(link: Commander, target: tuple[int, int], cmd: int, params: list[float], what: str,
-                   timeout_s: float = 1.0, retries: int = 3) -> None:
+                   timeout_s: float = 1.0, retries: int = COMMAND_RETRIES,
+                   done: Callable[[], bool] | None = None) -> None:
+    """COMMAND_LONG with retries; ``done`` says from telemetry whether the command has taken effect.
+
+    An ack can be lost while the command was carried out, and a resend is then refused
+    ("already armed", "already flying"): when the vehicle's own state shows the effect,
+    the command succeeded whatever the acks said.
+    """
     try:
         await link.command_long(target, cmd, params, timeout_s=timeout_s, retries=retries)
     except (CommandRejected, CommandTimeout) as exc:
+        if done is not None:
+            with contextlib.suppress(VehicleError):
+                await sleep_until(done, CONFIRM_WAIT_S, what=what)
+                return
         raise VehicleError(f"{what}: {exc}") from exc
+
+
+def _heartbeat(link: Commander, target: tuple[int, int]) -> Any:
+    rx = link.latest("HEARTBEAT", system=target[0], component=target[1] or None)
+    return None if rx is None else rx.msg
+
+
+def _armed(link: Commander, target: tuple[int, int]) -> bool:
+    hb = _heartbeat(link, target)
+    return hb is not None and bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def _custom_mode_is(link: Commander, target: tuple[int, int], custom_mode: int, mask: int = 0xFFFFFFFF) -> bool:
+    hb = _heartbeat(link, target)
+    return hb is not None and (int(hb.custom_mode) & mask) == custom_mode
+
+
+def _airborne(link: Commander, target: tuple[int, int]) -> bool:
+    """Above 1 m over home (GLOBAL_POSITION_INT.relative_alt), or EXTENDED_SYS_STATE says in the air."""
+    rx = link.latest("GLOBAL_POSITION_INT", system=target[0], component=target[1] or None)
+    if rx is not None and int(rx.msg.relative_alt) > 1000:
+        return True
+    ext = link.latest("EXTENDED_SYS_STATE", system=target[0], component=target[1] or None)
+    return ext is not None and int(ext.msg.landed_state) in (mavlink.MAV_LANDED_STATE_IN_AIR,
+                                                              mavlink.MAV_LANDED_STATE_TAKEOFF)
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,23 +147,30 @@ class Px4:
                            failsafe_hold=main == PX4_MAIN_AUTO and sub == PX4_AUTO_LOITER, armed=armed)
 
     async def _set_mode(self, link: Commander, main: int, sub: int, what: str) -> None:
+        want, mask = (main << 16) | (sub << 24), 0xFF << 16 | (0xFF << 24 if sub else 0)
         await _command(link, self.target, mavlink.MAV_CMD_DO_SET_MODE,
-                       [float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)], what)
+                       [float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)], what,
+                       done=lambda: _custom_mode_is(link, self.target, want, mask))
 
     async def enter_control_mode(self, link: Commander) -> None:
         await self._set_mode(link, PX4_MAIN_OFFBOARD, 0, "switch to OFFBOARD")
 
     async def arm(self, link: Commander) -> None:
-        await _command(link, self.target, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "arm")
+        await _command(link, self.target, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "arm",
+                       done=lambda: _armed(link, self.target))
 
     async def takeoff(self, link: Commander, height_m: float) -> None:
         """PX4 climbs in OFFBOARD on our setpoints; nothing to command."""
 
     async def land(self, link: Commander) -> None:
-        await _command(link, self.target, mavlink.MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, float("nan")], "land")
+        auto_land = (PX4_MAIN_AUTO << 16) | (PX4_AUTO_LAND << 24)
+        await _command(link, self.target, mavlink.MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, float("nan")], "land",
+                       done=lambda: _custom_mode_is(link, self.target, auto_land, 0xFFFF << 16))
 
     async def rtl(self, link: Commander) -> None:
-        await _command(link, self.target, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, [], "return to launch")
+        auto_rtl = (PX4_MAIN_AUTO << 16) | (PX4_AUTO_RTL << 24)
+        await _command(link, self.target, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, [], "return to launch",
+                       done=lambda: _custom_mode_is(link, self.target, auto_rtl, 0xFFFF << 16))
 
     async def hold(self, link: Commander) -> None:
         await self._set_mode(link, PX4_MAIN_AUTO, PX4_AUTO_LOITER, "switch to Hold")
@@ -139,17 +193,20 @@ class ArduPilotCopter:
 
     async def _set_mode(self, link: Commander, mode: int, what: str) -> None:
         await _command(link, self.target, mavlink.MAV_CMD_DO_SET_MODE,
-                       [float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode)], what)
+                       [float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode)], what,
+                       done=lambda: _custom_mode_is(link, self.target, mode))
 
     async def enter_control_mode(self, link: Commander) -> None:
         await self._set_mode(link, AP_GUIDED, "switch to GUIDED")
 
     async def arm(self, link: Commander) -> None:
-        await _command(link, self.target, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "arm")
+        await _command(link, self.target, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "arm",
+                       done=lambda: _armed(link, self.target))
 
     async def takeoff(self, link: Commander, height_m: float) -> None:
+        # A lost ack makes the resend "DENIED" (already climbing): the climb itself is the confirmation.
         await _command(link, self.target, mavlink.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, float("nan"), 0, 0, height_m],
-                       "take off")
+                       "take off", done=lambda: _armed(link, self.target) and _airborne(link, self.target))
 
     async def land(self, link: Commander) -> None:
         await self._set_mode(link, AP_LAND, "switch to LAND")

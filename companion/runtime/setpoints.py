@@ -226,8 +226,9 @@ class SetpointStreamer:
         self._last_send_wall = wall_s
         self.commanded = Commanded(t, p, v, a, self._yaw)
 
-    def interval_stats_ms(self) -> dict[str, float]:
+    def interval_stats_ms(self) -> dict[str, float | None]:
+        """p50/p99/max of the send intervals; None each when nothing was sent (summary.json is strict JSON)."""
         if not self.intervals_ms:
-            return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+            return {"p50": None, "p99": None, "max": None}
         arr = np.fromiter(self.intervals_ms, dtype=float)
         return {"p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99)), "max": float(arr.max())}

@@ -150,3 +150,12 @@ async def test_the_warm_up_plan_is_not_the_next_warm_start() -> None:
         second = await worker.replan(hover, [], bits)
         assert isinstance(second, ReplanOutcome) and second.result.feasible
         assert planner_worker._replanner.last is second.result
+
+
+def test_no_setpoint_sent_gives_null_interval_stats_that_json_accepts() -> None:
+    """Regression: an abort before the first setpoint made summary.json fail on NaN."""
+    import json
+
+    stats = _streamer([0.0], _vehicle_frame(), MemorySender()).interval_stats_ms()
+    assert stats == {"p50": None, "p99": None, "max": None}
+    json.dumps(stats, allow_nan=False)
