@@ -777,7 +777,10 @@ class Companion:
         except (UavdcError, TimeoutError) as exc:
             reason = str(exc) or type(exc).__name__
             self.events.emit("error", reason)
-            if self.events.phase not in (Phase.DONE, Phase.ABORT, Phase.IDLE):
+            if self._airborne_in_our_hands():
+                # Never leave an airborne vehicle uncommanded in OFFBOARD/GUIDED: bring it home.
+                await self._return_after_error(reason)
+            elif self.events.phase not in (Phase.DONE, Phase.ABORT, Phase.IDLE):
                 with contextlib.suppress(Exception):
                     self.events.enter(Phase.ABORT, reason)
             return self._outcome(False, reason)
@@ -829,6 +832,28 @@ class Companion:
         tour = sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
         dwell = sum(s.data_bits for s in m.sensors) / m.radio.min_rate_bps
         return 3.0 * (tour / (0.5 * m.vehicle.v_max_mps) + dwell) + 120.0
+
+    def _airborne_in_our_hands(self) -> bool:
+        """Flying (more than 1 m up), in our mode, nobody else took over: the companion must end it safely."""
+        st = self.measured_state()
+        flying = st is not None and float(st.p[2]) > 1.0
+        return (flying and self.autopilot is not None and self.conn is not None and self._pilot_took_over is None
+                and self.events.phase in (Phase.TAKEOFF, Phase.COLLECT, Phase.TRANSIT, Phase.HOLD))
+
+    async def _return_after_error(self, reason: str) -> None:
+        """RTL after an error in flight (a documented safe state), then wait for the landing (bounded)."""
+        assert self.autopilot is not None and self.conn is not None
+        with contextlib.suppress(Exception):
+            self.events.enter(Phase.RTL, f"{reason}; return to launch")
+        if self.streamer is not None:
+            self.streamer.enabled = False
+        try:
+            await self.autopilot.rtl(self.conn)
+            self.events.emit("failsafe", "RTL accepted")
+            await self._wait_landed_or_timeout()
+            self.events.enter(Phase.DONE, "landed after RTL")
+        except (UavdcError, TimeoutError) as exc:
+            self.events.emit("failsafe", f"RTL after the error: {exc}")
 
     async def _wait_landed_or_timeout(self) -> None:
         def landed() -> bool:

@@ -176,6 +176,20 @@ async def test_telemetry_lost_mid_climb_holds_then_climbs_on_and_completes(tmp_p
     assert outcome.completed, (outcome.reason, events[-10:])
 
 
+async def test_an_error_in_flight_returns_to_launch_instead_of_leaving_the_vehicle_uncommanded(
+        tmp_path: Path) -> None:
+    """Regression (fault soak): an error while airborne entered ABORT and the companion exited with the vehicle
+    hovering in OFFBOARD. Here the mission time limit runs out mid-flight."""
+    mission = load_mission(MISSIONS / "paper-no-jamming.json")
+    outcome, companion, sitl = await _fly(mission, tmp_path, mission_timeout_s=15.0)
+    events = _kinds(companion)
+    assert not outcome.completed and "not finished" in outcome.reason
+    assert any("-> RTL" in e for e in events) and outcome.phase == Phase.DONE, events[-8:]
+    t = sitl.truth
+    assert not t.armed
+    assert math.hypot(t.position_xyh[0] - mission.start[0], t.position_xyh[1] - mission.start[1]) < 5.0
+
+
 async def test_telemetry_lost_holds_then_rtl(tmp_path: Path) -> None:
     mission = load_mission(MISSIONS / "paper-no-jamming.json")
     phases: list[Phase] = []
