@@ -255,6 +255,13 @@ class Companion:
             return None
         return VehicleState(t_s=self.clock.now(), p=p, v=v, a=np.zeros(3))
 
+    def _vehicle_xyh(self) -> tuple[float, float, float] | None:
+        """The measured position as a plain tuple (for the setpoint guard), None when unknown or stale."""
+        st = self.measured_state()
+        if st is None or self.telemetry_age_s() > self.config.telemetry_timeout_s:
+            return None
+        return float(st.p[0]), float(st.p[1]), float(st.p[2])
+
     def telemetry_age_s(self) -> float:
         assert self.conn is not None
         age = self.conn.last_heard_s(self.config.target_system, AUTOPILOT_COMPONENT)
@@ -325,6 +332,7 @@ class Companion:
         self.streamer = SetpointStreamer(
             self.conn, self.target, self.guard, self.frame_map, clock=self.clock.now, boot_ms=self.clock.boot_ms,
             rate_hz=self.mission.planner.setpoint_hz, time_scale=self.config.time_scale, on_guard=self._on_guard,
+            vehicle_position=self._vehicle_xyh,
         )
         self._spawn(self.streamer.run(), "setpoints")
 

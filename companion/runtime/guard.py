@@ -98,3 +98,29 @@ class SetpointGuard:
                 i = int(np.argmax(inside))
                 return f"inside obstacle #{i} at ({x:.1f}, {y:.1f}, {h:.1f})"
         return None
+
+    def path_violation(self, frm: tuple[float, float, float], to: tuple[float, float, float]) -> str | None:
+        """Why the straight flight from the vehicle at ``frm`` to the setpoint ``to`` is unsafe, or None.
+
+        A vehicle far behind its setpoint (lost link, a slow autopilot, a setpoint that jumped)
+        flies roughly straight at it; the point check alone lets that chord cut through an
+        obstacle's hard zone. Checked against the same hard cylinders as :meth:`violation`
+        (conservatively: the chord counts as low if either end is below the top).
+        """
+        if not self.obstacles.shape[0]:
+            return None
+        vals = (*frm, *to)
+        if not all(math.isfinite(c) for c in vals):
+            return None  # the point check already refuses non-finite setpoints; no position, no chord
+        o = self.obstacles
+        ax, ay, ah = frm
+        bx, by, bh = to
+        dx, dy = bx - ax, by - ay
+        seg2 = dx * dx + dy * dy
+        t = np.clip(((o[:, 0] - ax) * dx + (o[:, 1] - ay) * dy) / seg2, 0.0, 1.0) if seg2 > 0 else np.zeros(len(o))
+        dist = np.hypot(ax + t * dx - o[:, 0], ay + t * dy - o[:, 1])
+        hit = (dist < o[:, 2]) & (min(ah, bh) < o[:, 3])
+        if np.any(hit):
+            i = int(np.argmax(hit))
+            return f"the way from ({ax:.1f}, {ay:.1f}) to the setpoint ({bx:.1f}, {by:.1f}) crosses obstacle #{i}"
+        return None

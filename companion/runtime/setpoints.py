@@ -144,6 +144,7 @@ class SetpointStreamer:
         time_scale: float = 1.0,
         on_guard: Callable[[str], None] | None = None,
         interval_window: int = 200_000,
+        vehicle_position: Callable[[], Vec3 | None] | None = None,
     ) -> None:
         self._link = link
         self._target = target
@@ -153,6 +154,8 @@ class SetpointStreamer:
         self._boot_ms = boot_ms
         self._period_wall_s = 1.0 / (rate_hz * time_scale)
         self._on_guard = on_guard
+        # Where the vehicle is (mission frame), for the guard's check of the way to the setpoint.
+        self._vehicle_position = vehicle_position
         self.source: SetpointSource | None = None
         self.enabled = False
         self.commanded: Commanded | None = None
@@ -190,14 +193,22 @@ class SetpointStreamer:
         if reason is not None:
             self._refuse(reason)
             return
+        here = self._vehicle_position() if self._vehicle_position is not None else None
+        if here is not None:
+            reason = self._guard.path_violation(here, p)
+            if reason is not None:
+                # Stop where the vehicle is: the last setpoint may lie beyond the obstacle too.
+                self._refuse(reason, hold_at=here)
+                return
         await self._send(t, p, v, a, wall_s)
 
-    def _refuse(self, reason: str) -> None:
+    def _refuse(self, reason: str, *, hold_at: Vec3 | None = None) -> None:
         self.refused += 1
         last = self.commanded
         # Hold the last point that passed the guard, so the vehicle stops rather than flies on.
         ground_ok = self.source.near_ground_ok if self.source is not None else False
-        self.source = HoldSource(last.p, near_ground_ok=ground_ok) if last is not None else None
+        point = hold_at if hold_at is not None else (last.p if last is not None else None)
+        self.source = HoldSource(point, near_ground_ok=ground_ok) if point is not None else None
         if self._on_guard is not None:
             self._on_guard(reason)
 

@@ -48,6 +48,18 @@ def test_a_plan_at_a_height_limit_passes_within_the_solver_rounding(guard: Setpo
     assert guard.violation((250.0, 60.0, h_max + 0.5)) is not None
 
 
+def test_the_way_to_a_setpoint_must_not_cross_an_obstacle(guard: SetpointGuard) -> None:
+    """A vehicle far behind its setpoint flies at it in a straight line: that chord is checked too."""
+    # tower1 at (120, 5), r 25, 250 m tall (hard zone: r + 5 m): both ends outside it, the chord through it.
+    assert guard.violation((160.0, 5.0, 30.0)) is None and guard.violation((80.0, 5.0, 30.0)) is None
+    reason = guard.path_violation((80.0, 5.0, 30.0), (160.0, 5.0, 30.0))
+    assert reason is not None and "obstacle #0" in reason
+    assert guard.path_violation((80.0, 60.0, 30.0), (160.0, 60.0, 30.0)) is None  # passes 55 m north
+    assert guard.path_violation((240.0, -10.0, 90.0), (420.0, -10.0, 90.0)) is None  # over b2 (80 m tall)
+    assert guard.path_violation((240.0, -10.0, 30.0), (420.0, -10.0, 30.0)) is not None  # through b2
+    assert guard.path_violation((100.0, 40.0, 30.0), (100.0, 40.0, 30.0)) is None  # no motion, outside
+
+
 def test_ground_allowed_only_on_pads(guard: SetpointGuard) -> None:
     assert guard.violation((0.0, 0.0, 2.0), near_ground_ok=True) is None  # start pad
     assert guard.violation((500.0, 0.0, 0.0), near_ground_ok=True) is None  # goal pad

@@ -159,3 +159,26 @@ def test_no_setpoint_sent_gives_null_interval_stats_that_json_accepts() -> None:
     stats = _streamer([0.0], _vehicle_frame(), MemorySender()).interval_stats_ms()
     assert stats == {"p50": None, "p99": None, "max": None}
     json.dumps(stats, allow_nan=False)
+
+
+async def test_a_vehicle_far_behind_across_an_obstacle_is_stopped_where_it_is() -> None:
+    """Regression (fault soak, ArduPilot, 280 ms latency): the vehicle lagged 30 m behind its setpoints and
+    cut through an obstacle's safety zone on the way to them; the point check alone let that pass."""
+    clock = [10.0]
+    sender = MemorySender()
+    here: list[tuple[float, float, float]] = [(80.0, 5.0, 30.0)]  # west of tower1 (120, 5)
+    streamer = SetpointStreamer(sender, (1, 1), SetpointGuard.from_mission(MISSION), _vehicle_frame(),
+                                clock=lambda: clock[0], boot_ms=lambda: int(clock[0] * 1000), rate_hz=50.0,
+                                time_scale=10.0, vehicle_position=lambda: here[0])
+    refused: list[str] = []
+    streamer._on_guard = refused.append
+    streamer.set_source(HoldSource((160.0, 5.0, 30.0)))  # east of the tower: the chord crosses it
+    await streamer._tick(0.0)
+    assert sender.sent == [] and refused and "crosses obstacle" in refused[0]
+    assert isinstance(streamer.source, HoldSource) and streamer.source.p == here[0]
+    await streamer._tick(0.02)  # holding where it is: nothing to cross
+    assert len(sender.sent) == 1
+    here[0] = (160.0, 60.0, 30.0)  # elsewhere, clear of everything: the far setpoint is fine
+    streamer.set_source(HoldSource((160.0, 5.0, 30.0)))
+    await streamer._tick(0.04)
+    assert len(sender.sent) == 2
