@@ -76,6 +76,9 @@ REANCHOR_ERROR_M = 4.0
 PLAN_SIGMA = 1.0
 # A skipped SN is taken back after this many replans in a row found a corridor for it.
 SERVABLE_AGAIN_REPLANS = 3
+# An SN whose corridor comes back this often and vanishes again is given up: a jammer hovering at the
+# edge of its range would otherwise send the vehicle back and forth until the mission time limit.
+MAX_TAKE_BACKS = 3
 # At the goal, wait this long (vehicle s) for SNs that still miss data but are unservable now.
 UNSERVABLE_WAIT_S = 60.0
 
@@ -93,6 +96,7 @@ class RuntimeConfig:
     ready_timeout_s: float = 60.0  # wall seconds to wait for heartbeat, position and origin
     landing_timeout_s: float = 120.0  # vehicle seconds
     mission_timeout_s: float | None = None  # vehicle seconds; default from the plan length
+    goal_grace_s: float | None = None  # after the time limit, to reach the goal (vehicle s; default from the distance)
     planner_in_process: bool = False
     progress: TextIO | None = None
     progress_period_s: float = 2.0  # wall seconds
@@ -127,6 +131,8 @@ class Companion:
         self.bits_received = np.zeros(k)
         self.unservable: dict[int, str] = {}
         self._corridor_streak: dict[int, int] = {}
+        self._taken_back: dict[int, int] = {}  # how often each SN became servable again
+        self._given_up: set[int] = set()  # SNs skipped for good (flickering corridor, mission time limit)
         self._goal_wait_since: float | None = None
         self.target = (config.target_system, AUTOPILOT_COMPONENT)
         self.conn: MavConnection | None = None
@@ -561,19 +567,31 @@ class Companion:
         rem = self.bits_remaining()
         for c in res.corridors:
             i = c.sensor_index
-            if isinstance(c, Unservable) and rem[i] > 0:
+            if isinstance(c, Unservable) and rem[i] > 0 and i not in self._given_up:
                 self._corridor_streak[i] = 0
                 if i not in self.unservable:
                     self.events.emit("sensor", f"{c.sensor_id} unservable: {c.reason}; skipping it for now")
                     changed = True
                 self.unservable[i] = c.reason
-            elif isinstance(c, Corridor) and i in self.unservable:
+            elif isinstance(c, Corridor) and i in self.unservable and i not in self._given_up:
                 self._corridor_streak[i] = self._corridor_streak.get(i, 0) + 1
                 if self._corridor_streak[i] >= SERVABLE_AGAIN_REPLANS:
+                    if self._taken_back.get(i, 0) >= MAX_TAKE_BACKS:
+                        self._give_up(i, f"its corridor vanished again after {MAX_TAKE_BACKS} returns")
+                        continue
+                    self._taken_back[i] = self._taken_back.get(i, 0) + 1
                     self.events.emit("sensor", f"{c.sensor_id} servable again")
                     del self.unservable[i]
                     changed = True
         return changed
+
+    def _give_up(self, i: int, why: str) -> None:
+        """Skip SN i for the rest of the flight (reported in the outcome with ``why``)."""
+        if i in self._given_up:
+            return
+        self._given_up.add(i)
+        self.unservable[i] = f"given up: {why}"
+        self.events.emit("sensor", f"giving up on {self.mission.sensors[i].id}: {why}")
 
     def _write_planner_log(self, start: VehicleState, res: PlanResult | None, jammers: list[JammerEstimate],
                            outcome: ReplanOutcome | ReplanFailure) -> None:
@@ -753,7 +771,7 @@ class Companion:
         goal = np.asarray(self.mission.goal)
         at_goal = (float(np.linalg.norm(st.p - goal)) <= GOAL_ZETA_M
                    and float(np.linalg.norm(st.v)) <= GOAL_SPEED_MPS)
-        missing = [i for i, r in enumerate(self.bits_remaining()) if r > 0]
+        missing = [i for i, r in enumerate(self.bits_remaining()) if r > 0 and i not in self._given_up]
         if not at_goal or any(i not in self.unservable for i in missing):
             self._goal_wait_since = None
             return False
@@ -803,6 +821,7 @@ class Companion:
         assert self.autopilot is not None and self.conn is not None and self.streamer is not None
         t_start = self.clock.now()
         limit = self.config.mission_timeout_s
+        extended = False
         while True:
             await asyncio.sleep(self.clock.wall_s(0.1))
             phase = self.events.phase
@@ -823,7 +842,16 @@ class Companion:
             if limit is None:
                 limit = self._default_mission_limit_s()
             if self.clock.now() - t_start > limit:
-                raise VehicleError(f"mission not finished after {limit:.0f} s")
+                if extended:
+                    raise VehicleError(f"mission not finished after {limit:.0f} s")
+                # Out of time: give up the SNs still missing data and fly the planned way to the goal
+                # (obstacle-aware, unlike a straight-line RTL); only if that overruns too, return to launch.
+                extended = True
+                for i, r in enumerate(self.bits_remaining()):
+                    if r > 0:
+                        self._give_up(i, f"mission time limit ({limit:.0f} s)")
+                self._replan_now.set()
+                limit += self.config.goal_grace_s if self.config.goal_grace_s is not None else self._time_to_goal_s()
         self.events.enter(Phase.LAND, "at the goal")
         self._mode_change_expected = True
         await self.autopilot.land(self.conn)
@@ -832,6 +860,13 @@ class Companion:
         await self._wait_landed_or_timeout()
         self._landed_at_goal = True
         self.events.enter(Phase.DONE, "landed and disarmed")
+
+    def _time_to_goal_s(self) -> float:
+        """A generous time to fly from here to the goal: half speed over twice the distance, plus a minute."""
+        st = self.measured_state()
+        here = st.p if st is not None else np.asarray(self.mission.start, dtype=float)
+        dist = float(np.linalg.norm(np.asarray(self.mission.goal) - here))
+        return 2.0 * dist / (0.5 * self.mission.vehicle.v_max_mps) + 60.0
 
     def _default_mission_limit_s(self) -> float:
         """Three times a generous mission length: the tour at half speed plus every dwell at r_th."""

@@ -181,13 +181,26 @@ async def test_an_error_in_flight_returns_to_launch_instead_of_leaving_the_vehic
     """Regression (fault soak): an error while airborne entered ABORT and the companion exited with the vehicle
     hovering in OFFBOARD. Here the mission time limit runs out mid-flight."""
     mission = load_mission(MISSIONS / "paper-no-jamming.json")
-    outcome, companion, sitl = await _fly(mission, tmp_path, mission_timeout_s=15.0)
+    outcome, companion, sitl = await _fly(mission, tmp_path, mission_timeout_s=15.0, goal_grace_s=5.0)
     events = _kinds(companion)
     assert not outcome.completed and "not finished" in outcome.reason
     assert any("-> RTL" in e for e in events) and outcome.phase == Phase.DONE, events[-8:]
     t = sitl.truth
     assert not t.armed
     assert math.hypot(t.position_xyh[0] - mission.start[0], t.position_xyh[1] - mission.start[1]) < 5.0
+
+
+async def test_out_of_time_the_missing_sensors_are_given_up_and_the_vehicle_lands_at_the_goal(
+        tmp_path: Path) -> None:
+    """The mission time limit gives up the SNs still missing data and flies the planned way to the goal (a
+    straight-line RTL could cross a tower); the shortfall is reported."""
+    mission = load_mission(MISSIONS / "paper-data-1m.json")  # 1 Mbit: far from done after 12 s
+    outcome, companion, _ = await _fly(mission, tmp_path, mission_timeout_s=12.0)
+    events = _kinds(companion)
+    assert any("giving up on sn1: mission time limit" in e for e in events), "\n".join(events)
+    assert outcome.completed and not any("-> RTL" in e for e in events), (outcome.reason, events[-8:])
+    (sn,) = outcome.sensors
+    assert sn["bits_collected"] < sn["bits_required"] and not sn["servable"] and "time limit" in sn["reason"]
 
 
 async def test_telemetry_lost_holds_then_rtl(tmp_path: Path) -> None:

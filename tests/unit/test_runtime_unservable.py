@@ -1,0 +1,43 @@
+"""Which SNs the companion skips: a corridor that keeps coming back and vanishing is given up."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from companion.mission import load_mission
+from companion.planning.types import Corridor, Unservable
+from companion.runtime.app import MAX_TAKE_BACKS, SERVABLE_AGAIN_REPLANS, Companion, RuntimeConfig
+
+MISSION = load_mission(Path(__file__).resolve().parents[2] / "missions" / "paper-static-jamming.json")
+
+
+def _corridor() -> Corridor:
+    square = np.array([[240.0, 50.0], [260.0, 50.0], [260.0, 70.0], [240.0, 70.0]])
+    a = np.array([[0.0, -1.0], [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
+    b = np.array([-50.0, 260.0, 70.0, -240.0])
+    return Corridor(sensor_index=0, sensor_id="sn1", height_m=30.0, A=a, b=b, polygon=square)
+
+
+def test_a_flickering_corridor_is_taken_back_a_few_times_then_given_up() -> None:
+    """Regression (fault soak): a jammer at the edge of an SN's range flipped it servable/unservable for 15 min,
+    the vehicle shuttling between the goal and the SN until the mission time limit."""
+    c = Companion(MISSION, RuntimeConfig(connect=("udpout:127.0.0.1:9",)))
+    gone = SimpleNamespace(corridors=(Unservable(0, "sn1", "jammer too close"),))
+    back = SimpleNamespace(corridors=(_corridor(),))
+    returns = 0
+    for _ in range(MAX_TAKE_BACKS + 3):
+        c._note_unservable(gone)  # type: ignore[arg-type]
+        assert 0 in c.unservable
+        for _ in range(SERVABLE_AGAIN_REPLANS):
+            c._note_unservable(back)  # type: ignore[arg-type]
+        if 0 not in c.unservable:
+            returns += 1
+    assert returns == MAX_TAKE_BACKS
+    assert 0 in c.unservable and c.unservable[0].startswith("given up")
+    assert c._planner_bits()[0] == 0.0  # the planner is no longer asked for it
+    texts = [e.text for e in c.events.history]
+    assert sum("servable again" in t for t in texts) == MAX_TAKE_BACKS
+    assert any(t.startswith("giving up on sn1") for t in texts)
