@@ -26,7 +26,7 @@ from typing import Any
 from bench.claims import DATA_MISSIONS, ENVIRONMENTS, Claim, check_claims
 from bench.flight import fly, with_overrides
 from bench.judge import starvation_signs
-from bench.runlog import Job, RunLog, run_jobs
+from bench.runlog import Job, RunLog, add_run_options, chosen_planners, run_jobs
 from bench.seeding import seeded
 from bench.stats import CellStats, aggregate, flight_metrics, markdown_table, md_cell
 from companion.errors import UavdcError
@@ -181,18 +181,11 @@ def report(rows: Sequence[Mapping[str, Any]], *, config: Mapping[str, Any], out:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.compare", description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5, help="seeds per cell (default 5)")
-    ap.add_argument("--speedup", type=float, default=DEFAULT_SPEEDUP, help="simulation speed-up (default 5)")
-    ap.add_argument("--planners", default=",".join(PLANNERS), help="comma-separated subset of cfc,astar,dwa")
-    ap.add_argument("--out", type=Path, default=RESULTS, help="results directory (default bench/results)")
-    ap.add_argument("--records", type=Path, default=None, help="flight records (default OUT/records/compare)")
-    ap.add_argument("--resume", action="store_true", help="keep the raw log; fly only flights not yet in it")
-    ap.add_argument("--refly-starved", action="store_true",
-                    help="with --resume: fly again (once) flights that show machine starvation or have no summary")
-    ap.add_argument("--report-only", action="store_true", help="no flights: tables from the raw log")
+    add_run_options(ap, records="compare", planners=PLANNERS, default_speedup=DEFAULT_SPEEDUP, results=RESULTS)
     ap.add_argument("--no-figures", action="store_true", help="skip the overlay figures")
     args = ap.parse_args(argv)
-    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
-    if any(p not in PLANNERS for p in planners) or not planners or args.seeds < 1:
+    planners = chosen_planners(args.planners, PLANNERS)
+    if planners is None or args.seeds < 1:
         ap.error("--planners takes cfc, astar, dwa; --seeds must be >= 1")
     records = args.records or args.out / "records" / "compare"
     log = RunLog(args.out / "raw" / "compare.jsonl")

@@ -23,7 +23,7 @@ from typing import Any
 
 from bench.flight import fly, with_overrides
 from bench.judge import Verdict, group_failures, judge, starvation_signs
-from bench.runlog import Job, RunLog, run_jobs
+from bench.runlog import Job, RunLog, add_run_options, chosen_planners, run_jobs
 from bench.scenarios import KINDS, scenarios
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -149,17 +149,10 @@ def report(rows: Sequence[Mapping[str, Any]], *, config: Mapping[str, Any], out:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.robustness", description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", type=int, default=50, help="number of random scenarios (default 50)")
-    ap.add_argument("--speedup", type=float, default=DEFAULT_SPEEDUP, help="simulation speed-up (default 5)")
-    ap.add_argument("--planners", default=",".join(PLANNERS), help="comma-separated subset of cfc,astar,dwa")
-    ap.add_argument("--out", type=Path, default=RESULTS, help="results directory (default bench/results)")
-    ap.add_argument("--records", type=Path, default=None, help="flight records (default OUT/records/robustness)")
-    ap.add_argument("--resume", action="store_true", help="keep the raw log; fly only flights not yet in it")
-    ap.add_argument("--refly-starved", action="store_true",
-                    help="with --resume: fly again (once) flights that show machine starvation or have no summary")
-    ap.add_argument("--report-only", action="store_true", help="no flights: tables from the raw log")
+    add_run_options(ap, records="robustness", planners=PLANNERS, default_speedup=DEFAULT_SPEEDUP, results=RESULTS)
     args = ap.parse_args(argv)
-    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
-    if any(p not in PLANNERS for p in planners) or not planners or args.scenarios < 1:
+    planners = chosen_planners(args.planners, PLANNERS)
+    if planners is None or args.scenarios < 1:
         ap.error("--planners takes cfc, astar, dwa; --scenarios must be >= 1")
     records = args.records or args.out / "records" / "robustness"
     log = RunLog(args.out / "raw" / "robustness.jsonl")

@@ -7,17 +7,18 @@ already in the log are not flown again), and a partial table is available at any
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
 from companion.mission import Mission
 
-__all__ = ["Job", "RunLog", "run_jobs"]
+__all__ = ["Job", "RunLog", "add_run_options", "chosen_planners", "run_jobs"]
 
 
 @dataclass(frozen=True)
@@ -100,3 +101,23 @@ def run_jobs(jobs: Iterable[Job], log: RunLog, fly_one: Callable[[Job], Mapping[
             print(f"[{i:3d}/{len(todo)}] {job.key}: {what}  ({row.get('wall_s', 0.0):.0f} s wall, "
                   f"elapsed {_fmt_s(elapsed)}, eta {_fmt_s(eta)})", file=progress, flush=True)
     return log.rows()
+
+
+def add_run_options(ap: argparse.ArgumentParser, *, records: str, planners: Sequence[str],
+                    default_speedup: float, results: Path) -> None:
+    """The options every flying benchmark shares (speed-up, planners, where results go, resuming)."""
+    ap.add_argument("--speedup", type=float, default=default_speedup,
+                    help=f"simulation speed-up (default {default_speedup:g})")
+    ap.add_argument("--planners", default=",".join(planners), help="comma-separated subset of " + ",".join(planners))
+    ap.add_argument("--out", type=Path, default=results, help="results directory (default bench/results)")
+    ap.add_argument("--records", type=Path, default=None, help=f"flight records (default OUT/records/{records})")
+    ap.add_argument("--resume", action="store_true", help="keep the raw log; fly only flights not yet in it")
+    ap.add_argument("--refly-starved", action="store_true",
+                    help="with --resume: fly again (once) flights that show machine starvation or have no summary")
+    ap.add_argument("--report-only", action="store_true", help="no flights: tables from the raw log")
+
+
+def chosen_planners(text: str, known: Sequence[str]) -> list[str] | None:
+    """The ``--planners`` list, or None when it is empty or names an unknown planner."""
+    chosen = [p.strip() for p in text.split(",") if p.strip()]
+    return chosen if chosen and all(p in known for p in chosen) else None
