@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["M4", "M4_PRINTED", "UniformBSpline", "knot_state"]
+__all__ = ["M4", "M4_PRINTED", "UniformBSpline", "control_points", "knot_state", "sample_positions"]
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]
@@ -55,6 +55,60 @@ def _start_controls(p: FloatArray, v: FloatArray, a: FloatArray, dt_s: float) ->
     return np.array([mid - v * dt_s, q1, mid + v * dt_s])
 
 
+def control_points(
+    points: ArrayLike,
+    dt_s: float,
+    start_state: tuple[ArrayLike, ArrayLike, ArrayLike] | None = None,
+    *,
+    end_at_rest: bool = True,
+) -> FloatArray:
+    """The control points :meth:`UniformBSpline.from_points` puts through a plan's points (see there)."""
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 2:
+        raise ValueError(f"need at least 2 points of shape (M, 3), got {pts.shape}")
+    if start_state is None:
+        head = np.vstack([2.0 * pts[0] - pts[1], pts[:2]])
+    else:
+        p, v, a = (np.asarray(x, dtype=float).reshape(3) for x in start_state)
+        head = _start_controls(p, v, a, dt_s)
+    tail = pts[2:]
+    parts = [head, tail]
+    if end_at_rest:
+        parts.append(np.repeat(pts[-1:], 2, axis=0))
+    control = np.vstack(parts)
+    if control.shape[0] < 4:
+        control = np.vstack([control, np.repeat(control[-1:], 4 - control.shape[0], axis=0)])
+    return control
+
+
+def _segments(
+    n_segments: int, t0_s: float, dt_s: float, ts: ArrayLike
+) -> tuple[NDArray[np.int_], FloatArray, NDArray[np.bool_]]:
+    """Segment index m, local parameter s in [0, 1] and "after the end" flag per time (clamped as evaluate)."""
+    t = np.asarray(ts, dtype=float).reshape(-1)
+    u = (t - t0_s) / dt_s
+    m = np.clip(np.floor(u), 0, n_segments - 1).astype(int)
+    return m, np.clip(u - m, 0.0, 1.0), u >= n_segments
+
+
+def _blend(basis: FloatArray, control: FloatArray, m: NDArray[np.int_]) -> FloatArray:
+    """Σ_i basis[:, i] · Q_{m+i}: (T, 4) weights of each sample's four control points -> (T, 3)."""
+    out = basis[:, :1] * control[m]
+    for i in range(1, 4):
+        out += basis[:, i : i + 1] * control[m + i]
+    return out
+
+
+def sample_positions(control: FloatArray, t0_s: float, dt_s: float, ts: ArrayLike) -> FloatArray:
+    """Positions (T, 3) of the spline of ``control`` at times ts: the p part of :meth:`UniformBSpline.sample`.
+
+    For checks that need many samples of a spline they never evaluate point by point
+    (no per-segment coefficients are built).
+    """
+    m, s, _ = _segments(control.shape[0] - 3, t0_s, dt_s, ts)
+    return _blend(np.stack([np.ones_like(s), s, s * s, s**3], axis=1) @ M4, control, m)
+
+
 @dataclass(frozen=True, slots=True)
 class UniformBSpline:
     """A uniform cubic B-spline: control points (n, 3), first knot at ``t0_s``, knot spacing ``dt_s``.
@@ -79,7 +133,7 @@ class UniformBSpline:
         # Coefficients of s^0..s^3 for every segment: (n-3, 4, 3) = M4 @ q_m.
         windows = np.stack([q[i : q.shape[0] - 3 + i] for i in range(4)], axis=1)
         coef = np.einsum("ij,mjk->mik", M4, windows)
-        flat = tuple(tuple(float(x) for x in seg.reshape(-1)) for seg in coef)
+        flat = tuple(tuple(seg) for seg in coef.reshape(coef.shape[0], -1).tolist())
         return cls(control=q, t0_s=float(t0_s), dt_s=float(dt_s), _coef=flat)
 
     @classmethod
@@ -102,22 +156,7 @@ class UniformBSpline:
         With ``end_at_rest`` the last point is repeated twice so the spline ends on
         it with zero velocity and acceleration (C² into the final hold).
         """
-        pts = np.asarray(points, dtype=float)
-        if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 2:
-            raise ValueError(f"need at least 2 points of shape (M, 3), got {pts.shape}")
-        if start_state is None:
-            head = np.vstack([2.0 * pts[0] - pts[1], pts[:2]])
-        else:
-            p, v, a = (np.asarray(x, dtype=float).reshape(3) for x in start_state)
-            head = _start_controls(p, v, a, dt_s)
-        tail = pts[2:]
-        parts = [head, tail]
-        if end_at_rest:
-            parts.append(np.repeat(pts[-1:], 2, axis=0))
-        control = np.vstack(parts)
-        if control.shape[0] < 4:
-            control = np.vstack([control, np.repeat(control[-1:], 4 - control.shape[0], axis=0)])
-        return cls.from_controls(control, t0_s, dt_s)
+        return cls.from_controls(control_points(points, dt_s, start_state, end_at_rest=end_at_rest), t0_s, dt_s)
 
     @property
     def n_segments(self) -> int:
@@ -158,21 +197,13 @@ class UniformBSpline:
 
     def sample(self, ts: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Vectorised matrix form (64)-(67): p, v, a (T, 3) at times ts (same clamping as evaluate)."""
-        t = np.asarray(ts, dtype=float).reshape(-1)
-        n = self.n_segments
-        u = (t - self.t0_s) / self.dt_s
-        m = np.clip(np.floor(u), 0, n - 1).astype(int)
-        s = np.clip(u - m, 0.0, 1.0)
-        hold = u >= n
+        m, s, hold = _segments(self.n_segments, self.t0_s, self.dt_s, ts)
         q = self.control
-        windows = np.stack([q[m + i] for i in range(4)], axis=1)  # (T, 4, 3)
         basis_p = np.stack([np.ones_like(s), s, s * s, s**3], axis=1) @ M4  # (T, 4)
         basis_v = np.stack([np.zeros_like(s), np.ones_like(s), 2.0 * s, 3.0 * s * s], axis=1) @ M4 / self.dt_s
         basis_a = np.stack([np.zeros_like(s), np.zeros_like(s), 2.0 * np.ones_like(s), 6.0 * s], axis=1) @ M4
         basis_a = basis_a / self.dt_s**2
-        p = np.einsum("tj,tjk->tk", basis_p, windows)
-        v = np.einsum("tj,tjk->tk", basis_v, windows)
-        a = np.einsum("tj,tjk->tk", basis_a, windows)
+        p, v, a = _blend(basis_p, q, m), _blend(basis_v, q, m), _blend(basis_a, q, m)
         v[hold] = 0.0
         a[hold] = 0.0
         return p, v, a

@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.mission import Mission
 
-__all__ = ["Channel", "dbm_to_w", "mw_to_w"]
+__all__ = ["MIN_DISTANCE_M", "Channel", "dbm_to_w", "mw_to_w"]
 
 FloatArray = NDArray[np.float64]
 

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.mission import Mission
-from companion.planning.bspline import UniformBSpline
+from companion.planning.bspline import control_points, sample_positions
 from companion.planning.channel import Channel
 from companion.planning.obstacles import point_margins_m
 from companion.planning.types import SensorOutcome, Trajectory, VehicleState
@@ -50,10 +50,10 @@ def spline_samples(
     pts = np.asarray(points, dtype=float)
     if pts.shape[0] < 2:
         return pts.copy()
-    spline = UniformBSpline.from_points(pts, 0.0, slot_s, start_state)
-    n = max(2, int(np.ceil(spline.t_end_s * hz)) + 1)
-    p, _, _ = spline.sample(np.linspace(0.0, spline.t_end_s, n))
-    return np.asarray(p, dtype=float)
+    control = control_points(pts, slot_s, start_state)
+    t_end_s = (control.shape[0] - 3) * slot_s
+    n = max(2, int(np.ceil(t_end_s * hz)) + 1)
+    return sample_positions(control, 0.0, slot_s, np.linspace(0.0, t_end_s, n))
 
 
 def clearance_m(points: FloatArray, mission: Mission) -> FloatArray:

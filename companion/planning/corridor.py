@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.mission import Bounds
-from companion.planning.channel import Channel
+from companion.planning.channel import MIN_DISTANCE_M, Channel
 from companion.planning.types import Corridor, Unservable
 
 __all__ = ["find_corridor", "find_corridors", "worst_case_jammers", "worst_case_sinr"]
@@ -78,15 +78,33 @@ def worst_case_jammers(points: FloatArray, jammers_xyh: FloatArray, radius_m: Fl
 def worst_case_sinr(
     channel: Channel, k: int, points: ArrayLike, jammers_xyh: ArrayLike, radius_m: ArrayLike | None = None
 ) -> FloatArray:
-    """Expected SINR (7) of SN k at points (N, 3) with every jammer at its worst point of its disc."""
+    """Expected SINR (7) of SN k at points (N, 3) with every jammer at its worst point of its disc.
+
+    The worst point of a jammer's disc is the one horizontally closest to the point,
+    so its 3-D distance is sqrt(max(d_xy - radius, 0)² + Δh²): computed directly,
+    without placing the (N, J) worst-case jammers (this runs inside every corridor
+    march, so it works on squared distances and needs one power per term).
+    """
     pts = np.atleast_2d(np.asarray(points, dtype=float))
     jam = np.asarray(jammers_xyh, dtype=float).reshape(-1, 3)
-    rad = np.zeros(jam.shape[0]) if radius_m is None else np.asarray(radius_m, dtype=float).reshape(-1)
+    half_alpha = -0.5 * channel.alpha
+    floor2 = MIN_DISTANCE_M * MIN_DISTANCE_M
+    d2 = ((pts - channel.sensor_pos[k]) ** 2).sum(axis=1)
+    signal = (channel.sensor_power_w[k] * channel.mu0) * np.maximum(d2, floor2) ** half_alpha
     if jam.shape[0] == 0:
-        return channel.sinr(pts, k, np.zeros((0, 3)))
-    if not np.any(rad > 0.0):
-        return channel.sinr(pts, k, jam)
-    return channel.sinr(pts, k, worst_case_jammers(pts, jam, rad))
+        return np.asarray(signal / channel.noise_w, dtype=float)
+    dx = pts[:, None, 0] - jam[None, :, 0]
+    dy = pts[:, None, 1] - jam[None, :, 1]
+    dh = pts[:, None, 2] - jam[None, :, 2]
+    if radius_m is None:
+        dj2 = dx * dx + dy * dy
+    else:
+        rad = np.asarray(radius_m, dtype=float).reshape(-1)
+        gap = np.maximum(np.sqrt(dx * dx + dy * dy) - rad[None, :], 0.0)
+        dj2 = gap * gap
+    dj2 += dh * dh
+    interference = (np.maximum(dj2, floor2) ** half_alpha) @ (channel.jammer_power_w * channel.mu0)
+    return np.asarray(signal / (interference + channel.noise_w), dtype=float)
 
 
 def _next(x: NDArray[Any]) -> NDArray[Any]:

@@ -106,6 +106,16 @@ def _code(kind: int | IntArray, slot: int | IntArray, index: int | IntArray) -> 
     return np.asarray((np.asarray(kind) * _KIND_CODE + np.asarray(slot)) * _SLOT_CODE + np.asarray(index), np.int64)
 
 
+def _member(codes: IntArray, of: IntArray) -> NDArray[np.bool_]:
+    """np.isin(codes, of) by binary search: the sets here are a few hundred codes, where
+    np.isin's general machinery costs several times the search."""
+    if of.size == 0 or codes.size == 0:
+        return np.zeros(codes.shape, dtype=bool)
+    ref = np.sort(of)
+    at = np.minimum(np.searchsorted(ref, codes), ref.size - 1)
+    return np.asarray(ref[at] == codes)
+
+
 def _shift_codes(codes: IntArray, slots: int) -> IntArray:
     kind = codes // (_KIND_CODE * _SLOT_CODE)
     slot = (codes // _SLOT_CODE) % _KIND_CODE
@@ -146,6 +156,13 @@ class _Catalogue:
 _RowArrays = tuple[IntArray, IntArray, IntArray, IntArray, FloatArray, IntArray, FloatArray, FloatArray]
 
 
+def _column(x: Any, r: int, dtype: type[np.generic]) -> NDArray[Any]:
+    """A scalar repeated r times, or the array itself (as dtype)."""
+    if isinstance(x, np.ndarray) and x.ndim == 1:
+        return x.astype(dtype, copy=False)
+    return np.full(r, x, dtype=dtype)
+
+
 class _RowList:
     """Accumulates catalogue rows group by group (see :class:`_Catalogue`)."""
 
@@ -166,16 +183,20 @@ class _RowList:
         up: FloatArray | float,
     ) -> None:
         r = slot.size
+        # (np.full and a filled np.empty: several times cheaper than np.broadcast_to for these sizes)
+        cf = coef if coef.ndim == 2 else np.empty((r, 3))
+        if coef.ndim != 2:
+            cf[:] = coef
         self.parts.append(
             (
                 np.full(r, kind, dtype=np.int64),
                 np.full(r, state, dtype=np.int64),
                 slot.astype(np.int64),
-                np.broadcast_to(np.asarray(index, dtype=np.int64), (r,)),
-                np.broadcast_to(coef, (r, 3)),
-                np.broadcast_to(np.asarray(slack, dtype=np.int64), (r,)),
-                np.broadcast_to(np.asarray(lo, dtype=float), (r,)),
-                np.broadcast_to(np.asarray(up, dtype=float), (r,)),
+                _column(index, r, np.int64),
+                cf,
+                _column(slack, r, np.int64),
+                _column(lo, r, np.float64),
+                _column(up, r, np.float64),
             )
         )
 
@@ -498,7 +519,7 @@ class CondensedSubproblemSolver:
         n_slack = 0 if bounds is None else bounds[0].size
         codes = cat.code
         data_codes = _code(DATA, 0, cat.data_sn)
-        in_set = (cat.kind == EQ) | np.isin(codes, self._active)
+        in_set = (cat.kind == EQ) | _member(codes, self._active)
         scale = 1.0 + np.minimum(np.abs(cat.lower), np.abs(cat.upper))
         self.last_iterations = 0
         self.last_rounds = 0
@@ -519,15 +540,15 @@ class CondensedSubproblemSolver:
             kinds = np.concatenate([cat.kind[rows], np.full(cat.data_sn.size, DATA)])
             sense = np.where(kinds == EQ, DAQP_EQUALITY, 0).astype(np.int32)
             free = sense == 0
-            up = np.isin(all_codes, active_upper) & free
-            lo = np.isin(all_codes, active) & free & ~up
+            up = _member(all_codes, active_upper) & free
+            lo = _member(all_codes, active) & free & ~up
             sense[up] = DAQP_ACTIVE
             sense[lo] = DAQP_ACTIVE | DAQP_LOWER
             if bounds is not None:
                 # Obstacle slack of slot j + 1 (moves with the horizon), then σ_k and s_k (slot 0).
                 j_s = np.arange(n_slack)
                 slack_codes = _code(SLACK, np.where(j_s < n, j_s + 1, 0), np.where(j_s < n, 0, j_s - n + 1))
-                b_sense = np.where(np.isin(slack_codes, active), DAQP_ACTIVE | DAQP_LOWER, 0).astype(np.int32)
+                b_sense = np.where(_member(slack_codes, active), DAQP_ACTIVE | DAQP_LOWER, 0).astype(np.int32)
                 sense = np.concatenate([b_sense, sense])
                 lower = np.concatenate([bounds[0], lower])
                 upper = np.concatenate([bounds[1], upper])

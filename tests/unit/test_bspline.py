@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.planning.bspline import M4, M4_PRINTED, UniformBSpline, knot_state
+from companion.planning.bspline import M4, M4_PRINTED, UniformBSpline, control_points, knot_state, sample_positions
 
 
 def _random_spline(seed: int = 0, n: int = 12, dt: float = 0.5, t0: float = 3.0) -> UniformBSpline:
@@ -39,6 +39,17 @@ def test_fast_evaluation_matches_matrix_form() -> None:
     ps, vs, as_ = sp.sample(ts)
     fast = np.array([np.concatenate(sp.evaluate(float(t))) for t in ts])
     assert np.allclose(fast, np.hstack([ps, vs, as_]))
+    assert np.allclose(sample_positions(q, sp.t0_s, sp.dt_s, ts), ps)
+
+
+def test_control_points_are_the_ones_from_points_uses() -> None:
+    rng = np.random.default_rng(4)
+    pts = np.cumsum(rng.normal(0.0, 3.0, (9, 3)), axis=0)
+    start = (pts[0], rng.normal(0.0, 1.0, 3), rng.normal(0.0, 1.0, 3))
+    for state in (None, start):
+        for rest in (True, False):
+            sp = UniformBSpline.from_points(pts, 1.0, 0.5, state, end_at_rest=rest)
+            assert np.array_equal(control_points(pts, 0.5, state, end_at_rest=rest), sp.control)
 
 
 def test_c2_continuity_at_knots_and_derivatives_by_finite_differences() -> None:

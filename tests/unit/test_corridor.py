@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from companion.mission import Bounds, Mission, load_mission
 from companion.planning.channel import Channel
-from companion.planning.corridor import find_corridor, find_corridors
+from companion.planning.corridor import find_corridor, find_corridors, worst_case_jammers, worst_case_sinr
 from companion.planning.types import Corridor, Unservable
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -273,3 +273,19 @@ def test_random_jammer_sets_dense_grid_is_conservative() -> None:
         rate = ch.rate_bps(pts, 0, _worst_jammers_for(pts, jam, radius))
         assert rate.min() >= ch.min_rate_bps
     assert servable >= 10
+
+
+@pytest.mark.parametrize("with_radius", [True, False])
+def test_worst_case_sinr_equals_the_sinr_with_jammers_moved_to_their_worst_points(with_radius: bool) -> None:
+    """The direct distance form sqrt(max(d_xy - r, 0)² + Δh²) is the SINR (7) of the placed worst case."""
+    m = next(load_mission(p) for p in MISSIONS if len(load_mission(p).jammers) >= 2)
+    ch = Channel.from_mission(m)
+    rng = np.random.default_rng(5)
+    pts = np.column_stack([rng.uniform(-300, 600, 400), rng.uniform(-300, 600, 400), rng.uniform(0, 80, 400)])
+    pts[:5, :2] = _jammers_xy(m)[0]  # right under a jammer: inside its disc, and clamped at 1 m
+    jam = np.column_stack([_jammers_xy(m), ch.jammer_height_m])
+    rad = rng.uniform(0.0, 40.0, jam.shape[0]) if with_radius else None
+    placed = worst_case_jammers(pts, jam, rad if rad is not None else np.zeros(jam.shape[0]))
+    for k in range(ch.n_sensors):
+        np.testing.assert_allclose(worst_case_sinr(ch, k, pts, jam, rad), ch.sinr(pts, k, placed), rtol=1e-12)
+    np.testing.assert_allclose(worst_case_sinr(ch, 0, pts, np.zeros((0, 3))), ch.sinr(pts, 0, np.zeros((0, 3))))

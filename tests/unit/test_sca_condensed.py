@@ -193,3 +193,14 @@ def test_a_large_cold_start_with_slacks_is_left_to_the_sparse_model() -> None:
     second = solver.solve(problem, hard)  # warm from the seeded active set, by DAQP
     assert not solver.condensed.last_gave_up and solver.condensed.last_soft
     assert second.objective == pytest.approx(first.objective, rel=1e-4)
+
+
+def test_member_is_isin() -> None:
+    from companion.planning.sca_condensed import _member
+
+    rng = np.random.default_rng(3)
+    for n_of in (0, 1, 7, 300):
+        of = rng.integers(0, 500, n_of).astype(np.int64)
+        codes = rng.integers(0, 600, 400).astype(np.int64)
+        assert np.array_equal(_member(codes, of), np.isin(codes, of))
+    assert _member(np.zeros(0, dtype=np.int64), np.arange(3)).shape == (0,)
