@@ -315,6 +315,7 @@ class CondensedSubproblemSolver:
         self.last_iterations = 0  # DAQP iterations of the last solve (all rounds)
         self.last_rounds = 0  # working-set rounds of the last solve
         self.last_rows = 0  # rows in the last working set
+        self.last_slack_vars = 0  # slack variables of the last soft solve (the used ones only)
         self.last_infeasible = False
         self.last_gave_up = False  # the last solve was a large cold start left to the caller
         # Give a cold start that needs the slacks back (SolverFailed, ``last_gave_up``) when
@@ -322,6 +323,7 @@ class CondensedSubproblemSolver:
         self.cold_soft_limit: int | None = None
         self.last_soft = False  # the last solve was the QP with the slacks
         self._slacks_needed = False  # ... and some slack was positive: start with it next time
+        self._tried_rows: IntArray | None = None  # catalogue rows of this solve's hard attempt
 
     def compatible(self, problem: ScaProblem) -> bool:
         return (
@@ -428,6 +430,7 @@ class CondensedSubproblemSolver:
         iters = 0
         # The hard rows first, unless slot N's rows need a slack or the last solve did (proving a
         # hard QP infeasible costs an active-set method many iterations).
+        self._tried_rows = None
         slot_n_ok = cat.slack_lower[n - 1] <= 0.0 and not np.any(cat.slack_lower[n : n + k_sn] > 0.0)
         if self._active.size == 0 and cat.data_sn.size:
             # A cold start whose reference misses the data rows (e.g. a path resampled to fewer
@@ -467,10 +470,14 @@ class CondensedSubproblemSolver:
         return val
 
     def _matrix(
-        self, cat: _Catalogue, rows: IntArray, off: FloatArray, mats: FloatArray, n_slack: int, r_s: float
+        self, cat: _Catalogue, rows: IntArray, off: FloatArray, mats: FloatArray, col_of: IntArray | None, r_s: float
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """A_y, lower, upper of the catalogue rows ``rows`` followed by the data rows."""
+        """A_y, lower, upper of the catalogue rows ``rows`` followed by the data rows.
+
+        ``col_of`` maps each slack (n + 2K, full numbering) to its column, None without slacks.
+        """
         n = self.n_slots
+        n_slack = 0 if col_of is None else int(np.count_nonzero(col_of >= 0))
         n_var = n_slack + 3 * n
         k_d = cat.data_sn.size
         a = np.zeros((rows.size + k_d, n_var))
@@ -483,16 +490,16 @@ class CondensedSubproblemSolver:
         shift = np.einsum("ri,ri->r", coef, off[st, sl])
         lower = cat.lower[rows] - shift
         upper = cat.upper[rows] - shift
-        if n_slack:
+        if col_of is not None:
             sc = cat.slack[rows]
             has = np.nonzero(sc >= 0)[0]
-            a[has, sc[has]] = 1.0 / r_s
+            a[has, col_of[sc[has]]] = 1.0 / r_s
         if k_d:
             for axis in range(3):
                 col = n_slack + axis * n
                 a[rows.size :, col : col + n] = cat.data_coef[:, :, axis] @ mats[0]
-            if n_slack:
-                a[rows.size + np.arange(k_d), n + self.n_sensors + cat.data_sn] = 1.0 / r_s
+            if col_of is not None:
+                a[rows.size + np.arange(k_d), col_of[n + self.n_sensors + cat.data_sn]] = 1.0 / r_s
             lower = np.concatenate([lower, cat.data_lower - np.einsum("kni,ni->k", cat.data_coef, off[0])])
             upper = np.concatenate([upper, np.full(k_d, BIG)])
         return a, np.maximum(lower, -BIG), np.minimum(upper, BIG)
@@ -507,19 +514,32 @@ class CondensedSubproblemSolver:
         bounds: tuple[FloatArray, FloatArray] | None,
         r_s: float,
         iter_limit: int | None = None,
+        slack_of: IntArray | None = None,
     ) -> tuple[FloatArray, FloatArray, IntArray, FloatArray, int]:
         """Solve on a growing working set until no catalogue row is violated.
 
-        Returns y, the multipliers of (working rows, data rows), the working rows,
-        the slacks (zeros without), and the exit flag.
+        With ``bounds`` the first variables are the slacks ``slack_of`` (full numbering:
+        s_1..s_N, σ_k, s_k) scaled by r_s, with those bounds. Returns y, the multipliers
+        of (working rows, data rows), the working rows, all n + 2K slacks (zeros without
+        or where unused), and the exit flag.
         """
         import daqp
 
         n = self.n_slots
+        n_full = n + 2 * self.n_sensors
         n_slack = 0 if bounds is None else bounds[0].size
+        col_of: IntArray | None = None
+        if bounds is not None:
+            assert slack_of is not None and slack_of.size == n_slack
+            col_of = np.full(n_full, -1, dtype=np.int64)
+            col_of[slack_of] = np.arange(n_slack)
         codes = cat.code
         data_codes = _code(DATA, 0, cat.data_sn)
         in_set = (cat.kind == EQ) | _member(codes, self._active)
+        if self._tried_rows is not None:
+            # The soft QP after a failed hard one: start from the rows the hard one found it needs
+            # (growing the working set again from the active set costs as many rounds).
+            in_set[self._tried_rows] = True
         scale = 1.0 + np.minimum(np.abs(cat.lower), np.abs(cat.upper))
         self.last_iterations = 0
         self.last_rounds = 0
@@ -527,7 +547,7 @@ class CondensedSubproblemSolver:
         y = np.zeros(n_slack + 3 * n)
         lam = np.zeros(0)
         rows = np.nonzero(in_set)[0]
-        slack = np.zeros(n_slack)
+        slack = np.zeros(n_full)
         active = self._active
         active_upper = self._active_upper
         limit = {} if iter_limit is None else {"iter_limit": iter_limit}
@@ -535,7 +555,7 @@ class CondensedSubproblemSolver:
             if rnd == MAX_ROUNDS:
                 in_set[:] = True  # give up growing: every row
             rows = np.nonzero(in_set)[0]
-            a, lower, upper = self._matrix(cat, rows, off, mats, n_slack, r_s)
+            a, lower, upper = self._matrix(cat, rows, off, mats, col_of, r_s)
             all_codes = np.concatenate([codes[rows], data_codes])
             kinds = np.concatenate([cat.kind[rows], np.full(cat.data_sn.size, DATA)])
             sense = np.where(kinds == EQ, DAQP_EQUALITY, 0).astype(np.int32)
@@ -544,9 +564,9 @@ class CondensedSubproblemSolver:
             lo = _member(all_codes, active) & free & ~up
             sense[up] = DAQP_ACTIVE
             sense[lo] = DAQP_ACTIVE | DAQP_LOWER
-            if bounds is not None:
+            if bounds is not None and slack_of is not None:
                 # Obstacle slack of slot j + 1 (moves with the horizon), then σ_k and s_k (slot 0).
-                j_s = np.arange(n_slack)
+                j_s = slack_of
                 slack_codes = _code(SLACK, np.where(j_s < n, j_s + 1, 0), np.where(j_s < n, 0, j_s - n + 1))
                 b_sense = np.where(_member(slack_codes, active), DAQP_ACTIVE | DAQP_LOWER, 0).astype(np.int32)
                 sense = np.concatenate([b_sense, sense])
@@ -572,14 +592,17 @@ class CondensedSubproblemSolver:
             active, active_upper = all_codes[act], all_codes[act & (lam_all > 0.0)]
             lam = lam_all[n_slack:]
             jerk = r_inv @ y[n_slack:].reshape(3, n).T
-            slack = y[:n_slack] / r_s
-            val = self._values(cat, self._states(jerk, off), slack if n_slack else None)
+            if col_of is not None:
+                slack = np.zeros(n_full)
+                slack[slack_of] = y[:n_slack] / r_s
+            val = self._values(cat, self._states(jerk, off), slack if col_of is not None else None)
             excess = np.maximum(cat.lower - val, val - cat.upper) / scale
             new = (excess > VIOLATION_TOL) & ~in_set
             if not np.any(new):
                 break
             in_set |= new
         self.last_rows = int(rows.size + cat.data_sn.size)
+        self._tried_rows = rows if bounds is None else None
         if flag in DAQP_OK:
             self._active, self._active_upper = active, active_upper
         return y, lam, rows, slack, int(flag)
@@ -629,19 +652,21 @@ class CondensedSubproblemSolver:
         pivot: float,
     ) -> tuple[FloatArray, FloatArray]:
         n, k_sn = self.n_slots, self.n_sensors
-        n_slack = n + 2 * k_sn
         r_s = float(np.sqrt(SLACK_WEIGHT * pivot))
         cfg = problem.config
-        f = np.concatenate(
-            [
-                np.full(n, cfg.penalty_obstacle / r_s),
-                np.full(k_sn, cfg.penalty_rate / r_s),
-                np.full(k_sn, cfg.penalty_data / r_s),
-                f_jerk,
-            ]
+        # Only the slacks some catalogue row (or a constant row of slot N) uses are variables:
+        # an unused one would sit at its bound and cost the active-set method an iteration.
+        used = cat.slack_lower > 0.0
+        used[cat.slack[cat.slack >= 0]] = True
+        used[n + k_sn + cat.data_sn] = True
+        slack_of = np.flatnonzero(used)
+        penalty = np.concatenate(
+            [np.full(n, cfg.penalty_obstacle), np.full(k_sn, cfg.penalty_rate), np.full(k_sn, cfg.penalty_data)]
         )
-        bounds = (cat.slack_lower * r_s, np.full(n_slack, BIG))
-        y, _lam, _rows, slack, flag = self._working_set(cat, off, mats, r_inv, f, bounds, r_s)
+        f = np.concatenate([penalty[slack_of] / r_s, f_jerk])
+        n_slack = self.last_slack_vars = slack_of.size
+        bounds = (cat.slack_lower[slack_of] * r_s, np.full(n_slack, BIG))
+        y, _lam, _rows, slack, flag = self._working_set(cat, off, mats, r_inv, f, bounds, r_s, slack_of=slack_of)
         if flag not in DAQP_OK:
             self.last_infeasible = flag == DAQP_INFEASIBLE
             self.forget()

@@ -81,6 +81,8 @@ def test_soft_subproblem_matches_the_sparse_slacks() -> None:
     dense = solver.solve(problem, hard)
     sparse = FastSubproblemSolver(problem).solve(problem, hard)
     assert solver.last_soft
+    # Only slacks some row uses are variables: most slots have no obstacle row to soften.
+    assert 0 < solver.last_slack_vars < problem.n_slots + 2 * problem.n_sensors
     assert np.max(dense.slack_obstacle) > 1.0
     assert dense.objective == pytest.approx(sparse.objective, rel=1e-4)
     assert np.max(np.abs(dense.p - sparse.p)) < 0.05
