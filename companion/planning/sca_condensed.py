@@ -324,6 +324,7 @@ class CondensedSubproblemSolver:
         self.last_soft = False  # the last solve was the QP with the slacks
         self._slacks_needed = False  # ... and some slack was positive: start with it next time
         self._tried_rows: IntArray | None = None  # catalogue rows of this solve's hard attempt
+        self._ref_states: FloatArray | None = None  # (3, N, 3) p, v, a of a cold start's reference
 
     def compatible(self, problem: ScaProblem) -> bool:
         return (
@@ -431,6 +432,11 @@ class CondensedSubproblemSolver:
         # The hard rows first, unless slot N's rows need a slack or the last solve did (proving a
         # hard QP infeasible costs an active-set method many iterations).
         self._tried_rows = None
+        self._ref_states = None
+        if self._active.size == 0:
+            pr = lin.p_ref
+            v_ref = np.gradient(pr, d, axis=0)
+            self._ref_states = np.stack([pr[1:], v_ref[1:], np.gradient(v_ref, d, axis=0)[1:]])
         slot_n_ok = cat.slack_lower[n - 1] <= 0.0 and not np.any(cat.slack_lower[n : n + k_sn] > 0.0)
         if self._active.size == 0 and cat.data_sn.size:
             # A cold start whose reference misses the data rows (e.g. a path resampled to fewer
@@ -540,6 +546,11 @@ class CondensedSubproblemSolver:
             # The soft QP after a failed hard one: start from the rows the hard one found it needs
             # (growing the working set again from the active set costs as many rounds).
             in_set[self._tried_rows] = True
+        elif self._active.size == 0 and self._ref_states is not None:
+            # A cold start: the rows the reference itself violates (its states by finite
+            # differences) are likely to bind, so they join the first round.
+            val = self._values(cat, self._ref_states, None)
+            in_set |= np.maximum(cat.lower - val, val - cat.upper) > 0.0
         scale = 1.0 + np.minimum(np.abs(cat.lower), np.abs(cat.upper))
         self.last_iterations = 0
         self.last_rounds = 0
