@@ -69,6 +69,7 @@ IntArray = NDArray[np.int64]
 SLACK_WEIGHT = 1.0
 DAQP_OK = (1, 2)  # optimal, soft-optimal
 DAQP_INFEASIBLE = -1
+DAQP_ITER_LIMIT = -4
 DAQP_EQUALITY = 5
 DAQP_ACTIVE = 1  # sense bits: active (at the upper bound), | 2 for the lower bound
 DAQP_LOWER = 2
@@ -590,8 +591,10 @@ class CondensedSubproblemSolver:
             y, _fval, flag, info = daqp.solve(eye, f, a, upper, lower, sense, **limit)
             self.last_iterations += int(info.get("iterations", 0))
             warm = ((sense & DAQP_ACTIVE) != 0) & (sense != DAQP_EQUALITY)
-            if flag not in DAQP_OK and np.any(warm):
-                sense[warm] = 0  # a poor warm start (e.g. linearly dependent rows): start cold
+            if flag not in DAQP_OK and flag != DAQP_ITER_LIMIT and np.any(warm):
+                # A poor warm start (e.g. linearly dependent rows): start cold. (Not after the
+                # iteration limit of a cold hard attempt: the caller goes to the slacks.)
+                sense[warm] = 0
                 y, _fval, flag, info = daqp.solve(eye, f, a, upper, lower, sense, **limit)
                 self.last_iterations += int(info.get("iterations", 0))
             self.last_rounds = rnd + 1
