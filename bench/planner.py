@@ -238,7 +238,7 @@ def sca_iterations(problem: ScaProblem, lin: Linearization, p: Any, kappa: Any, 
 def bspline_eval(m: Mission, runs: int) -> dict[str, float]:
     res = plan_mission(m)
     tr = res.trajectory
-    spline = UniformBSpline.from_points(tr.p, 0.0, tr.slot_s, (tr.p[0], tr.v[0], tr.a[0]))
+    spline = UniformBSpline.from_states(tr.p, tr.v, tr.a, 0.0, tr.slot_s)
     ts = np.linspace(0.0, spline.t_end_s, 1000)
     per_call = []
     for _ in range(runs):

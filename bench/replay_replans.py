@@ -109,7 +109,7 @@ def state_on(plan: PlanResult, start: VehicleState, t_s: float) -> VehicleState 
     tr = plan.trajectory
     if tr.p.shape[0] < 2 or t_s > float(tr.t_s[-1]):
         return None
-    spline = UniformBSpline.from_points(tr.p, float(tr.t_s[0]), tr.slot_s, start_state=(start.p, start.v, start.a))
+    spline = UniformBSpline.from_states(tr.p, tr.v, tr.a, float(tr.t_s[0]), tr.slot_s, (start.p, start.v, start.a))
     p, v, a = spline.evaluate(t_s)
     return VehicleState(t_s=t_s, p=np.array(p), v=np.array(v), a=np.array(a))
 

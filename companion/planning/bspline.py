@@ -15,6 +15,20 @@ The printed (67) has two typos: its first row reads (1, 4, 0, 0) and its last
 the standard uniform cubic basis of the cited reference).
 
 At a knot: p = (Q0 + 4Q1 + Q2)/6, v = (Q2 - Q0)/(2δ), a = (Q0 - 2Q1 + Q2)/δ².
+
+Control points. The paper takes the path points themselves as control points
+(:meth:`UniformBSpline.from_points`), which smooths the path: the spline passes
+near, not through, the points, and its acceleration at a knot is their second
+difference. For a plan of the jerk-input model that overshoots the planned
+acceleration by up to ~15 % at the jerk switches (measured on every shipped
+mission: spline max |a| 5.6-5.7 m/s² for plans within a_max = 5), so the
+setpoints would ask for more than a_max. But a plan of (12)-(14) — constant
+jerk per slot — is itself a uniform C² cubic spline with knots at the slots, so
+there are control points whose B-spline *is* the plan:
+Q_{i+1} = p_i - a_i δ²/6 (and Q_0, Q_{M+1} from the end states), by the knot
+formulas above. :meth:`UniformBSpline.from_states` uses them: the setpoints
+then follow exactly the trajectory the exact check verified (limits at the
+slots, and, acceleration being linear between knots, |a| <= a_max throughout).
 :meth:`UniformBSpline.evaluate` uses per-segment polynomial coefficients in plain
 Python floats (it runs at the setpoint rate); :meth:`UniformBSpline.sample` is
 the vectorised form for review and tests.
@@ -27,7 +41,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["M4", "M4_PRINTED", "UniformBSpline", "control_points", "knot_state", "sample_positions"]
+__all__ = [
+    "M4",
+    "M4_PRINTED",
+    "UniformBSpline",
+    "control_points",
+    "knot_state",
+    "sample_positions",
+    "state_controls",
+]
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]
@@ -79,6 +101,35 @@ def control_points(
     if control.shape[0] < 4:
         control = np.vstack([control, np.repeat(control[-1:], 4 - control.shape[0], axis=0)])
     return control
+
+
+def state_controls(
+    p: ArrayLike,
+    v: ArrayLike,
+    a: ArrayLike,
+    dt_s: float,
+    start_state: tuple[ArrayLike, ArrayLike, ArrayLike] | None = None,
+) -> FloatArray:
+    """Control points (..., M + 2, 3) whose B-spline passes through the states (..., M, 3) of a plan.
+
+    Exact for a trajectory of the jerk-input model (12)-(14) (see the module
+    docstring): Q_0 = p_0 + a_0 δ²/3 - v_0 δ, Q_{i+1} = p_i - a_i δ²/6,
+    Q_{M+1} = p_{M-1} + a_{M-1} δ²/3 + v_{M-1} δ. The first three control points
+    come from ``start_state`` when given (else from state 0), so the spline starts
+    exactly in it. Works on a batch of trajectories (leading axes).
+    """
+    pp, vv, aa = (np.asarray(x, dtype=float) for x in (p, v, a))
+    if pp.shape != vv.shape or pp.shape != aa.shape or pp.ndim < 2 or pp.shape[-1] != 3 or pp.shape[-2] < 2:
+        raise ValueError(f"need p, v, a of one shape (..., M >= 2, 3), got {pp.shape}, {vv.shape}, {aa.shape}")
+    d2 = dt_s * dt_s
+    last = pp[..., -1:, :] + aa[..., -1:, :] * (d2 / 3.0) + vv[..., -1:, :] * dt_s
+    q = np.concatenate([pp[..., :1, :], pp - aa * (d2 / 6.0), last], axis=-2)
+    if start_state is None:
+        q[..., :3, :] = np.moveaxis(_start_controls(pp[..., 0, :], vv[..., 0, :], aa[..., 0, :], dt_s), 0, -2)
+    else:
+        s0 = [np.asarray(x, dtype=float).reshape(3) for x in start_state]
+        q[..., :3, :] = _start_controls(s0[0], s0[1], s0[2], dt_s)
+    return q
 
 
 def _segments(
@@ -157,6 +208,28 @@ class UniformBSpline:
         it with zero velocity and acceleration (C² into the final hold).
         """
         return cls.from_controls(control_points(points, dt_s, start_state, end_at_rest=end_at_rest), t0_s, dt_s)
+
+    @classmethod
+    def from_states(
+        cls,
+        p: ArrayLike,
+        v: ArrayLike,
+        a: ArrayLike,
+        t0_s: float,
+        dt_s: float,
+        start_state: tuple[ArrayLike, ArrayLike, ArrayLike] | None = None,
+    ) -> UniformBSpline:
+        """The spline through a plan's states (M, 3) at t0 + i·dt: the plan itself (see :func:`state_controls`).
+
+        It ends with the plan's last state; a plan that does not end at rest (plans
+        end at rest; a baseline's may stop only nearly) is brought to rest on its last
+        point by three more segments.
+        """
+        q = state_controls(p, v, a, dt_s, start_state)
+        end_v, end_a = np.asarray(v, dtype=float)[-1], np.asarray(a, dtype=float)[-1]
+        if float(np.max(np.abs(end_v))) > 1e-9 or float(np.max(np.abs(end_a))) > 1e-9:
+            q = np.vstack([q, np.repeat(np.asarray(p, dtype=float)[-1:], 3, axis=0)])
+        return cls.from_controls(q, t0_s, dt_s)
 
     @property
     def n_segments(self) -> int:

@@ -3,9 +3,12 @@
 It uses the true, nonlinear models — never the convex ones of the SCA:
 
 - |v| <= v_max and |a| <= a_max (Euclidean norms, 1 % tolerance) at every slot;
-- h_min <= h <= h_max at every slot and along the flown B-spline;
+- h_min <= h <= h_max at every slot and along the flown B-spline (there within
+  the setpoint guard's 0.2 m: between slots the jerk model may dip ~0.1 m below a
+  height it holds at the slots);
 - the obstacle test (44) at every slot *and* along the uniform cubic B-spline
-  of the slot positions (eqs. 64-67) sampled at ``bspline_hz``;
+  the setpoints follow (eqs. 64-67, through the planned states:
+  :meth:`~companion.planning.bspline.UniformBSpline.from_states`) sampled at ``bspline_hz``;
 - bits per SN by the exact rate (11), counted only in slots where the rate
   reaches r_th (26i)-(26j) (``Channel.effective_rate_bps``), for slots 1..N;
 - start state (when given) and end state: p[N] within 1 m of the goal and
@@ -20,12 +23,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.mission import Mission
-from companion.planning.bspline import control_points, sample_positions
+from companion.planning.bspline import control_points, sample_positions, state_controls
 from companion.planning.channel import Channel
 from companion.planning.obstacles import point_margins_m
 from companion.planning.types import SensorOutcome, Trajectory, VehicleState
 
-__all__ = ["END_POSITION_TOL_M", "END_SPEED_TOL_MPS", "LIMIT_TOL", "check_trajectory", "clearance_m", "spline_samples"]
+__all__ = [
+    "END_POSITION_TOL_M",
+    "END_SPEED_TOL_MPS",
+    "LIMIT_TOL",
+    "check_trajectory",
+    "clearance_m",
+    "flown_samples",
+    "spline_samples",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -34,6 +45,7 @@ END_POSITION_TOL_M = 1.0
 END_SPEED_TOL_MPS = 0.5
 START_POSITION_TOL_M = 1.0
 HEIGHT_TOL_M = 0.05
+SPLINE_HEIGHT_TOL_M = 0.2  # between slots (the setpoint guard's tolerance)
 
 def spline_samples(
     points: FloatArray,
@@ -54,6 +66,16 @@ def spline_samples(
     t_end_s = (control.shape[0] - 3) * slot_s
     n = max(2, int(np.ceil(t_end_s * hz)) + 1)
     return sample_positions(control, 0.0, slot_s, np.linspace(0.0, t_end_s, n))
+
+
+def flown_samples(traj: Trajectory, hz: float) -> FloatArray:
+    """The B-spline the setpoints follow for ``traj`` (through its states, from its first state), sampled at ``hz``."""
+    if traj.p.shape[0] < 2:
+        return np.asarray(traj.p, dtype=float).copy()
+    control = state_controls(traj.p, traj.v, traj.a, traj.slot_s)
+    t_end_s = (control.shape[0] - 3) * traj.slot_s
+    n = max(2, int(np.ceil(t_end_s * hz)) + 1)
+    return sample_positions(control, 0.0, traj.slot_s, np.linspace(0.0, t_end_s, n))
 
 
 def clearance_m(points: FloatArray, mission: Mission) -> FloatArray:
@@ -101,9 +123,11 @@ def check_trajectory(
     if np.max(accel) > veh.a_max_mps2 * (1 + LIMIT_TOL):
         n = int(np.argmax(accel))
         reasons.append(f"acceleration {accel[n]:.2f} m/s² > a_max {veh.a_max_mps2:g} at slot {n}")
-    curve = spline_samples(p, traj.slot_s, bspline_hz, (p[0], v[0], a[0]))
-    heights = np.concatenate([p[:, 2], curve[:, 2]])
-    if np.min(heights) < veh.h_min_m - HEIGHT_TOL_M or np.max(heights) > veh.h_max_m + HEIGHT_TOL_M:
+    curve = flown_samples(traj, bspline_hz)
+    low = min(float(np.min(p[:, 2])) + HEIGHT_TOL_M, float(np.min(curve[:, 2])) + SPLINE_HEIGHT_TOL_M)
+    high = max(float(np.max(p[:, 2])) - HEIGHT_TOL_M, float(np.max(curve[:, 2])) - SPLINE_HEIGHT_TOL_M)
+    if low < veh.h_min_m or high > veh.h_max_m:
+        heights = np.concatenate([p[:, 2], curve[:, 2]])
         reasons.append(
             f"height {np.min(heights):.1f}..{np.max(heights):.1f} m outside [{veh.h_min_m:g}, {veh.h_max_m:g}]"
         )

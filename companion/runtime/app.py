@@ -76,8 +76,9 @@ REANCHOR_ERROR_M = 4.0
 PLAN_SIGMA = 1.0
 # A skipped SN is taken back after this many replans in a row found a corridor for it.
 SERVABLE_AGAIN_REPLANS = 3
-# An SN whose corridor comes back this often and vanishes again is given up: a jammer hovering at the
-# edge of its range would otherwise send the vehicle back and forth until the mission time limit.
+# An SN whose corridor comes back this often and vanishes again before any data came in is given up:
+# a jammer hovering at the edge of its range would otherwise send the vehicle back and forth until the
+# mission time limit. A return that collected data does not count (a jammer sweeping past the SN).
 MAX_TAKE_BACKS = 3
 # At the goal, wait this long (vehicle s) for SNs that still miss data but are unservable now.
 UNSERVABLE_WAIT_S = 60.0
@@ -131,7 +132,8 @@ class Companion:
         self.bits_received = np.zeros(k)
         self.unservable: dict[int, str] = {}
         self._corridor_streak: dict[int, int] = {}
-        self._taken_back: dict[int, int] = {}  # how often each SN became servable again
+        self._taken_back: dict[int, int] = {}  # how often each SN became servable again without progress
+        self._bits_at_return: dict[int, float] = {}  # bits received from each SN when it was last taken back
         self._given_up: set[int] = set()  # SNs skipped for good (flickering corridor, mission time limit)
         self._goal_wait_since: float | None = None
         self.target = (config.target_system, AUTOPILOT_COMPONENT)
@@ -542,7 +544,7 @@ class Companion:
         if not self._in_control:  # the vehicle left our mode while this plan was computed
             return False
         tr = res.trajectory
-        spline = UniformBSpline.from_points(tr.p, float(tr.t_s[0]), tr.slot_s, start_state=(start.p, start.v, start.a))
+        spline = UniformBSpline.from_states(tr.p, tr.v, tr.a, float(tr.t_s[0]), tr.slot_s, (start.p, start.v, start.a))
         self.plan_id += 1
         self.last_plan = res
         if self.streamer.enabled:
@@ -576,10 +578,15 @@ class Companion:
             elif isinstance(c, Corridor) and i in self.unservable and i not in self._given_up:
                 self._corridor_streak[i] = self._corridor_streak.get(i, 0) + 1
                 if self._corridor_streak[i] >= SERVABLE_AGAIN_REPLANS:
+                    got = float(self.bits_received[i])
+                    # The last return paid off if it brought at least one slot's worth at r_th.
+                    progress = self.mission.radio.min_rate_bps * self.mission.planner.slot_s
+                    if i in self._bits_at_return and got - self._bits_at_return[i] < progress:
+                        self._taken_back[i] = self._taken_back.get(i, 0) + 1
                     if self._taken_back.get(i, 0) >= MAX_TAKE_BACKS:
-                        self._give_up(i, f"its corridor vanished again after {MAX_TAKE_BACKS} returns")
+                        self._give_up(i, f"its corridor vanished again after {MAX_TAKE_BACKS} returns without data")
                         continue
-                    self._taken_back[i] = self._taken_back.get(i, 0) + 1
+                    self._bits_at_return[i] = got
                     self.events.emit("sensor", f"{c.sensor_id} servable again")
                     del self.unservable[i]
                     changed = True

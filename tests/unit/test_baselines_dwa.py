@@ -17,7 +17,8 @@ from companion.planning.baselines.dwa import (
     rollout_commands,
     window_commands,
 )
-from companion.planning.check import LIMIT_TOL, clearance_m, spline_samples
+from companion.planning.bspline import UniformBSpline
+from companion.planning.check import LIMIT_TOL, clearance_m
 from companion.planning.dynamics import rollout
 from companion.planning.factory import make_replanner
 from companion.planning.planner import context_for, jammers_at_start
@@ -43,9 +44,11 @@ def _assert_safe(m: Mission, res: PlanResult, state: VehicleState) -> None:
     veh = m.vehicle
     assert np.max(np.linalg.norm(tr.v, axis=1)) <= veh.v_max_mps * (1 + LIMIT_TOL)
     assert np.max(np.linalg.norm(tr.a, axis=1)) <= veh.a_max_mps2 * (1 + LIMIT_TOL)
-    curve = spline_samples(tr.p, tr.slot_s, 20.0, (tr.p[0], tr.v[0], tr.a[0]))
+    spline = UniformBSpline.from_states(tr.p, tr.v, tr.a, 0.0, tr.slot_s)  # what the setpoints follow
+    curve, _, accel = spline.sample(np.linspace(0.0, spline.t_end_s, int(spline.t_end_s * 20.0) + 2))
     assert float(np.min(clearance_m(np.vstack([tr.p, curve]), m))) >= 0.0
-    assert np.all(curve[:, 2] >= veh.h_min_m - 0.05) and np.all(curve[:, 2] <= veh.h_max_m + 0.05)
+    assert np.all(curve[:, 2] >= veh.h_min_m - 0.2) and np.all(curve[:, 2] <= veh.h_max_m + 0.2)
+    assert np.max(np.linalg.norm(accel, axis=1)) <= veh.a_max_mps2 * (1 + LIMIT_TOL)
     assert np.linalg.norm(tr.v[-1]) < 1e-4 and np.linalg.norm(tr.a[-1]) < 1e-4  # ends at rest
     assert np.allclose(tr.p[0], state.p)
     # The slots follow the jerk model (12)-(14) the runtime's spline and the SCA use.

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from companion.planning.bspline import M4, M4_PRINTED, UniformBSpline, control_points, knot_state, sample_positions
+from companion.planning.dynamics import rollout
 
 
 def _random_spline(seed: int = 0, n: int = 12, dt: float = 0.5, t0: float = 3.0) -> UniformBSpline:
@@ -105,3 +106,44 @@ def test_bad_inputs_raise() -> None:
         UniformBSpline.from_controls(np.zeros((5, 3)), 0.0, 0.0)
     with pytest.raises(ValueError):
         UniformBSpline.from_points(np.zeros((1, 3)), 0.0, 1.0)
+
+
+def test_from_states_is_the_planned_jerk_model_trajectory_and_keeps_its_acceleration_limit() -> None:
+    """The setpoint spline through a plan's states reproduces (12)-(14) exactly: knots and in between.
+
+    Taking the points themselves as control points (the paper's smoothing) overshoots the planned
+    acceleration at jerk switches; the states' control points do not.
+    """
+    rng = np.random.default_rng(7)
+    dt = 0.5
+    jerk = np.repeat(rng.choice([-8.0, 8.0], (10, 3)), 2, axis=0)  # bang-bang jerk, switching every 2 slots
+    p, v, a = rollout(np.zeros(3), np.array([3.0, 0.0, 0.0]), np.zeros(3), jerk, dt)
+    sp = UniformBSpline.from_states(p, v, a, 2.0, dt)
+    knots = 2.0 + dt * np.arange(p.shape[0])
+    pk, vk, ak = sp.sample(knots)
+    assert np.allclose(pk, p, atol=1e-9) and np.allclose(vk, v, atol=1e-9) and np.allclose(ak, a, atol=1e-9)
+    # Between knots: the closed-form constant-jerk motion of each slot.
+    tau = 0.3 * dt
+    mid = sp.sample(knots[:-1] + tau)[0]
+    exact = p[:-1] + v[:-1] * tau + 0.5 * a[:-1] * tau**2 + jerk * tau**3 / 6.0
+    assert np.allclose(mid, exact, atol=1e-9)
+    ts = np.linspace(2.0, knots[-1], 400)  # the plan's span (it ends moving: then it is brought to rest)
+    a_max_plan = float(np.max(np.linalg.norm(a, axis=1)))
+    assert float(np.max(np.linalg.norm(sp.sample(ts)[2], axis=1))) <= a_max_plan + 1e-9
+    smoothed = UniformBSpline.from_points(p, 2.0, dt, (p[0], v[0], a[0]))
+    assert float(np.max(np.linalg.norm(smoothed.sample(ts)[2], axis=1))) > 1.05 * a_max_plan
+
+
+def test_from_states_starts_in_the_given_state_and_rests_at_the_end() -> None:
+    rng = np.random.default_rng(8)
+    p, v, a = rollout(np.zeros(3), np.ones(3), np.zeros(3), rng.normal(0.0, 1.0, (6, 3)), 1.0)
+    start = (p[0] + 0.01, v[0] - 0.02, a[0] + 0.03)  # the commanded state, a hair off the plan's
+    sp = UniformBSpline.from_states(p, v, a, 0.0, 1.0, start)
+    p0, v0, a0 = sp.evaluate(0.0)
+    assert np.allclose(p0, start[0]) and np.allclose(v0, start[1]) and np.allclose(a0, start[2])
+    # The plan does not end at rest: three more segments bring it to rest on its last point.
+    assert sp.n_segments == p.shape[0] - 1 + 3
+    pe, ve, ae = sp.evaluate(sp.t_end_s)
+    assert np.allclose(pe, p[-1]) and np.allclose(ve, 0.0) and np.allclose(ae, 0.0)
+    with pytest.raises(ValueError):
+        UniformBSpline.from_states(p[:1], v[:1], a[:1], 0.0, 1.0)

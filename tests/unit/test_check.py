@@ -8,7 +8,7 @@ import numpy as np
 
 from companion.mission import Mission, load_mission, parse_mission
 from companion.planning.channel import Channel
-from companion.planning.check import check_trajectory, clearance_m, spline_samples
+from companion.planning.check import check_trajectory, clearance_m, flown_samples, spline_samples
 from companion.planning.dynamics import rollout
 from companion.planning.types import Trajectory, VehicleState
 
@@ -58,7 +58,7 @@ def test_chord_through_obstacle_between_slots_is_caught_by_the_spline() -> None:
     ch = Channel.from_mission(m)
     tr = _line(list(m.start), list(m.goal), 40)
     slot_clear = clearance_m(tr.p, m)
-    curve = spline_samples(tr.p, tr.slot_s, 10.0, (tr.p[0], tr.v[0], tr.a[0]))
+    curve = flown_samples(tr, 10.0)
     assert np.min(slot_clear) < 0.0 or np.min(clearance_m(curve, m)) < 0.0
     ok, reasons, _, clear = check_trajectory(m, ch, tr, np.zeros((0, 3)), [0.0])
     assert not ok and clear < 0.0

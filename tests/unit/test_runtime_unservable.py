@@ -41,3 +41,28 @@ def test_a_flickering_corridor_is_taken_back_a_few_times_then_given_up() -> None
     texts = [e.text for e in c.events.history]
     assert sum("servable again" in t for t in texts) == MAX_TAKE_BACKS
     assert any(t.startswith("giving up on sn1") for t in texts)
+
+
+def test_returns_that_collect_data_do_not_count_towards_giving_up() -> None:
+    """A jammer sweeping back and forth across an SN: every return collects some data, so the SN is
+    kept (robustness set: giving it up after 3 returns lost 215 of 300 kbit)."""
+    c = Companion(MISSION, RuntimeConfig(connect=("udpout:127.0.0.1:9",)))
+    gone = SimpleNamespace(corridors=(Unservable(0, "sn1", "jammer too close"),))
+    back = SimpleNamespace(corridors=(_corridor(),))
+    per_return = 2.0 * MISSION.radio.min_rate_bps * MISSION.planner.slot_s
+    returns = 0
+    for _ in range(MAX_TAKE_BACKS + 4):
+        c._note_unservable(gone)  # type: ignore[arg-type]
+        for _ in range(SERVABLE_AGAIN_REPLANS):
+            c._note_unservable(back)  # type: ignore[arg-type]
+        if 0 not in c.unservable:
+            returns += 1
+            c.bits_received[0] += per_return  # this return collected something
+    assert returns == MAX_TAKE_BACKS + 4
+    assert 0 not in c._given_up
+    # Once the returns stop paying off, the count starts: given up after MAX_TAKE_BACKS empty ones.
+    for _ in range(MAX_TAKE_BACKS + 2):
+        c._note_unservable(gone)  # type: ignore[arg-type]
+        for _ in range(SERVABLE_AGAIN_REPLANS):
+            c._note_unservable(back)  # type: ignore[arg-type]
+    assert 0 in c._given_up

@@ -52,9 +52,16 @@ from companion.planning.baselines.dwa_cost import (
     reference_speed,
     travel_cost,
 )
-from companion.planning.bspline import M4
+from companion.planning.bspline import M4, state_controls
 from companion.planning.channel import Channel
-from companion.planning.check import HEIGHT_TOL_M, LIMIT_TOL, START_POSITION_TOL_M, check_trajectory, spline_samples
+from companion.planning.check import (
+    HEIGHT_TOL_M,
+    LIMIT_TOL,
+    SPLINE_HEIGHT_TOL_M,
+    START_POSITION_TOL_M,
+    check_trajectory,
+    flown_samples,
+)
 from companion.planning.corridor import find_corridors, worst_case_jammers
 from companion.planning.initial_path import flight_height_m
 from companion.planning.obstacles import point_margins_m
@@ -175,18 +182,10 @@ def rollout_commands(
                     j=np.stack(jerks, axis=1), length=length)
 
 
-def _start_controls(p: FloatArray, v: FloatArray, a: FloatArray, dt_s: float) -> FloatArray:
-    """The three control points whose knot state is (p, v, a) (as the runtime's spline starts, see bspline)."""
-    q1 = p - a * dt_s**2 / 6.0
-    mid = p + a * dt_s**2 / 3.0
-    return np.array([mid - v * dt_s, q1, mid + v * dt_s])
-
-
 def _spline_points(r: Rollouts, state: VehicleState, slot_s: float, per_slot: int) -> FloatArray:
     """(C, S, 3) samples of the B-spline (64)-(67) the runtime flies through each candidate (ends at rest)."""
     c = r.p.shape[0]
-    head = np.broadcast_to(_start_controls(state.p, state.v, state.a, slot_s), (c, 3, 3))
-    ctrl = np.concatenate([head, r.p[:, 2:], np.repeat(r.p[:, -1:], 2, axis=1)], axis=1)
+    ctrl = state_controls(r.p, r.v, r.a, slot_s, (state.p, state.v, state.a))  # (C, M + 2, 3)
     n_seg = ctrl.shape[1] - 3
     s = np.arange(per_slot, dtype=float) / per_slot
     basis = np.stack([np.ones_like(s), s, s * s, s**3], axis=1) @ M4  # (S, 4)
@@ -433,9 +432,11 @@ class DwaPlanner:
             reasons.append(f"speed {np.max(speed):.2f} m/s > v_max {veh.v_max_mps:g}")
         if float(np.max(accel)) > veh.a_max_mps2 * (1 + LIMIT_TOL):
             reasons.append(f"acceleration {np.max(accel):.2f} m/s² > a_max {veh.a_max_mps2:g}")
-        curve = spline_samples(traj.p, traj.slot_s, 10.0, (traj.p[0], traj.v[0], traj.a[0]))
+        curve = flown_samples(traj, 10.0)
         h = np.concatenate([traj.p[:, 2], curve[:, 2]])
-        if float(h.min()) < veh.h_min_m - HEIGHT_TOL_M or float(h.max()) > veh.h_max_m + HEIGHT_TOL_M:
+        low = min(float(traj.p[:, 2].min()) + HEIGHT_TOL_M, float(curve[:, 2].min()) + SPLINE_HEIGHT_TOL_M)
+        high = max(float(traj.p[:, 2].max()) - HEIGHT_TOL_M, float(curve[:, 2].max()) - SPLINE_HEIGHT_TOL_M)
+        if low < veh.h_min_m or high > veh.h_max_m:
             reasons.append(f"height {h.min():.1f}..{h.max():.1f} m outside [{veh.h_min_m:g}, {veh.h_max_m:g}]")
         if clear < 0.0:
             reasons.append(f"obstacle violated by {-clear:.2f} m (eq. 44, slots and B-spline)")
