@@ -47,6 +47,7 @@ from companion.mission import Mission
 from companion.planning.bspline import UniformBSpline
 from companion.planning.types import Corridor, JammerEstimate, PlanResult, Unservable, VehicleState
 from companion.runtime.autopilot import Autopilot, VehicleMode, adapter_for, sleep_until
+from companion.runtime.climb import CLIMB_V_MPS, vertical_spline
 from companion.runtime.clock import VehicleClock
 from companion.runtime.guard import SetpointGuard
 from companion.runtime.phases import Event, EventLog, Phase, TransitionError
@@ -376,29 +377,9 @@ class Companion:
     # ------------------------------------------------------------------ take-off
 
     def _vertical_spline(self, st: VehicleState, h_to: float) -> UniformBSpline:
-        """A trapezoidal climb/descent at the vehicle's own position, as a spline from the current state."""
-        v = min(3.0, self.mission.vehicle.v_max_mps)
-        a = min(1.5, self.mission.vehicle.a_max_mps2)
-        dh = h_to - st.p[2]
-        dist = abs(dh)
-        t_acc = v / a
-        if dist < v * t_acc:
-            t_acc = math.sqrt(dist / a)
-            v = a * t_acc
-        t_total = 2 * t_acc + max(0.0, (dist - v * t_acc) / v)
-        dt = 0.25
-        ts = np.arange(0.0, t_total + 2 * dt, dt)
-
-        def s_of(t: float) -> float:
-            if t < t_acc:
-                return 0.5 * a * t * t
-            if t < t_total - t_acc:
-                return 0.5 * a * t_acc**2 + v * (t - t_acc)
-            r = max(0.0, t_total - t)
-            return dist - 0.5 * a * r * r
-
-        pts = np.array([[st.p[0], st.p[1], st.p[2] + math.copysign(s_of(t), dh)] for t in ts])
-        return UniformBSpline.from_points(pts, st.t_s, dt, start_state=(st.p, np.zeros(3), np.zeros(3)))
+        """A climb/descent at the vehicle's own position, as a spline from the current state."""
+        veh = self.mission.vehicle
+        return vertical_spline(st, h_to, veh.v_max_mps, veh.a_max_mps2)
 
     async def _takeoff(self) -> None:
         assert self.autopilot is not None and self.streamer is not None and self.conn is not None
@@ -422,7 +403,8 @@ class Companion:
             await ap.takeoff(self.conn, h)
         await sleep_until(lambda: (s := self.measured_state()) is not None and s.p[2] >= h - 0.7
                           and float(np.linalg.norm(s.v)) < 1.0,
-                          self.clock.wall_s(60.0 + 3 * h), what=f"take-off to {h:g} m")
+                          self.clock.wall_s(60.0 + 3 * h + 2 * h / min(CLIMB_V_MPS, self.mission.vehicle.v_max_mps)),
+                          what=f"take-off to {h:g} m")
         st = self.measured_state()
         assert st is not None
         hold = (float(st.p[0]), float(st.p[1]), h)
