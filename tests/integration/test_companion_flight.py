@@ -262,6 +262,17 @@ async def test_jammer_parked_on_sensor_is_unservable_and_mission_goes_to_goal(tm
     assert math.hypot(t.position_xyh[0] - mission.goal[0], t.position_xyh[1] - mission.goal[1]) < 3.0
 
 
+async def test_a_gently_limited_vehicle_takes_off_on_setpoints_and_completes(tmp_path: Path) -> None:
+    """Regression: with a_max below 2 m/s² the guard refused every setpoint of the PX4 take-off climb
+    (the trapezoid's spline asked for twice its acceleration), and the flight timed out on the ground."""
+    raw = json.loads((MISSIONS / "paper-no-jamming.json").read_text())
+    raw["vehicle"]["a_max_mps2"] = 1.0
+    mission = parse_mission(raw)
+    outcome, companion, _ = await _fly(mission, tmp_path)
+    assert outcome.completed, outcome.reason
+    assert not [e.text for e in companion.events.history if e.kind == "guard"]
+
+
 def test_run_with_two_links_autopilot_and_payloads_only(tmp_path: Path) -> None:
     """`companion run` against an autopilot-only SITL plus a payloads-only SITL, as with PX4 SITL + our payloads."""
     from companion.runtime.simulate import free_udp_port
