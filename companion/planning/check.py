@@ -47,17 +47,18 @@ START_POSITION_TOL_M = 1.0
 HEIGHT_TOL_M = 0.05
 SPLINE_HEIGHT_TOL_M = 0.2  # between slots (the setpoint guard's tolerance)
 
+
 def spline_samples(
     points: FloatArray,
     slot_s: float,
     hz: float,
     start_state: tuple[FloatArray, FloatArray, FloatArray] | None = None,
 ) -> FloatArray:
-    """The uniform cubic B-spline (64)-(67) the vehicle flies through the slot positions, sampled at ``hz``.
+    """The paper's smoothing B-spline (64)-(67) with the points as control points, sampled at ``hz``.
 
-    Built as the setpoint stream builds it (:meth:`UniformBSpline.from_points`,
-    ending at rest; from ``start_state`` when given), sampled from its first to
-    its last knot.
+    As :meth:`UniformBSpline.from_points` builds it (ending at rest; from
+    ``start_state`` when given), from its first to its last knot. For a path of
+    points without states; a plan's setpoints follow :func:`flown_samples`.
     """
     pts = np.asarray(points, dtype=float)
     if pts.shape[0] < 2:
