@@ -18,6 +18,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Coroutine
 from pathlib import Path
 from typing import Any, TextIO, TypeVar
@@ -29,6 +30,9 @@ from companion.runtime.app import Companion, FlightOutcome, RuntimeConfig
 __all__ = ["fly_and_record", "free_udp_port", "run_against_sitl", "simulate"]
 
 T = TypeVar("T")
+# A free port found by binding port 0 can be taken by another socket before the SITL binds it.
+PORT_ATTEMPTS = 3
+SITL_START_TIMEOUT_S = 20.0  # wall s for the SITL to report that it listens
 
 
 def free_udp_port() -> int:
@@ -93,14 +97,40 @@ def run_against_sitl(mission_path: Path, out: Path, fly: Callable[[RuntimeConfig
     ``config`` holds further :class:`RuntimeConfig` fields (progress, signing, ...).
     """
     out.mkdir(parents=True, exist_ok=True)
-    port = free_udp_port()
-    runtime = RuntimeConfig(connect=(f"udpout:127.0.0.1:{port}",), out_dir=out, time_scale=speedup, **config)
-    with sitl_process(mission_path, port, speedup=speedup, autopilot=autopilot, extra=sitl_args,
-                      log=out / "sitl.log") as proc:
-        result = asyncio.run(fly(runtime))
+    log = out / "sitl.log"
+    for attempt in range(PORT_ATTEMPTS):
+        port = free_udp_port()
+        with sitl_process(mission_path, port, speedup=speedup, autopilot=autopilot, extra=sitl_args,
+                          log=log) as proc:
+            if not _listening(proc, log) and proc.poll() is not None:
+                if attempt + 1 < PORT_ATTEMPTS and "in use" in _read(log):
+                    continue  # the free port was taken between finding it and the SITL binding it
+                raise UavdcError(f"the SITL exited with code {proc.returncode} at start (see {log})")
+            runtime = RuntimeConfig(connect=(f"udpout:127.0.0.1:{port}",), out_dir=out, time_scale=speedup, **config)
+            result = asyncio.run(fly(runtime))
         if proc.poll() is not None and proc.returncode not in (0, -signal.SIGINT):
             raise UavdcError(f"the SITL exited with code {proc.returncode} (see {out / 'sitl.log'})")
-    return result
+        return result
+    raise AssertionError("unreachable: the last attempt always flies")
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text(errors="replace")
+    except OSError:
+        return ""
+
+
+def _listening(proc: subprocess.Popen[bytes], log: Path, timeout_s: float = SITL_START_TIMEOUT_S) -> bool:
+    """Wait until the SITL says it listens (its first log line) or exits; True if it listens."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if " on udp:" in _read(log):
+            return True
+        if proc.poll() is not None:
+            return False
+        time.sleep(0.02)
+    return proc.poll() is None  # slow to start, but running: the companion waits for its heartbeat
 
 
 def simulate(mission_path: Path, mission: Mission, out: Path, *, speedup: float, autopilot: str,
