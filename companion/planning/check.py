@@ -35,6 +35,7 @@ __all__ = [
     "check_trajectory",
     "clearance_m",
     "flown_samples",
+    "height_violation",
     "spline_samples",
 ]
 
@@ -63,20 +64,31 @@ def spline_samples(
     pts = np.asarray(points, dtype=float)
     if pts.shape[0] < 2:
         return pts.copy()
-    control = control_points(pts, slot_s, start_state)
-    t_end_s = (control.shape[0] - 3) * slot_s
-    n = max(2, int(np.ceil(t_end_s * hz)) + 1)
-    return sample_positions(control, 0.0, slot_s, np.linspace(0.0, t_end_s, n))
+    return _sampled(control_points(pts, slot_s, start_state), slot_s, hz)
 
 
 def flown_samples(traj: Trajectory, hz: float) -> FloatArray:
     """The B-spline the setpoints follow for ``traj`` (through its states, from its first state), sampled at ``hz``."""
     if traj.p.shape[0] < 2:
         return np.asarray(traj.p, dtype=float).copy()
-    control = state_controls(traj.p, traj.v, traj.a, traj.slot_s)
-    t_end_s = (control.shape[0] - 3) * traj.slot_s
+    return _sampled(state_controls(traj.p, traj.v, traj.a, traj.slot_s), traj.slot_s, hz)
+
+
+def _sampled(control: FloatArray, slot_s: float, hz: float) -> FloatArray:
+    """Positions of the spline of ``control`` (first knot at 0) from its first to its last knot, at ``hz``."""
+    t_end_s = (control.shape[0] - 3) * slot_s
     n = max(2, int(np.ceil(t_end_s * hz)) + 1)
-    return sample_positions(control, 0.0, traj.slot_s, np.linspace(0.0, t_end_s, n))
+    return sample_positions(control, 0.0, slot_s, np.linspace(0.0, t_end_s, n))
+
+
+def height_violation(p: FloatArray, curve: FloatArray, h_min_m: float, h_max_m: float) -> str | None:
+    """Why the slot heights (HEIGHT_TOL_M) or the flown spline's (SPLINE_HEIGHT_TOL_M) leave [h_min, h_max]."""
+    low = min(float(np.min(p[:, 2])) + HEIGHT_TOL_M, float(np.min(curve[:, 2])) + SPLINE_HEIGHT_TOL_M)
+    high = max(float(np.max(p[:, 2])) - HEIGHT_TOL_M, float(np.max(curve[:, 2])) - SPLINE_HEIGHT_TOL_M)
+    if low >= h_min_m and high <= h_max_m:
+        return None
+    heights = np.concatenate([p[:, 2], curve[:, 2]])
+    return f"height {np.min(heights):.1f}..{np.max(heights):.1f} m outside [{h_min_m:g}, {h_max_m:g}]"
 
 
 def clearance_m(points: FloatArray, mission: Mission) -> FloatArray:
@@ -125,13 +137,8 @@ def check_trajectory(
         n = int(np.argmax(accel))
         reasons.append(f"acceleration {accel[n]:.2f} m/s² > a_max {veh.a_max_mps2:g} at slot {n}")
     curve = flown_samples(traj, bspline_hz)
-    low = min(float(np.min(p[:, 2])) + HEIGHT_TOL_M, float(np.min(curve[:, 2])) + SPLINE_HEIGHT_TOL_M)
-    high = max(float(np.max(p[:, 2])) - HEIGHT_TOL_M, float(np.max(curve[:, 2])) - SPLINE_HEIGHT_TOL_M)
-    if low < veh.h_min_m or high > veh.h_max_m:
-        heights = np.concatenate([p[:, 2], curve[:, 2]])
-        reasons.append(
-            f"height {np.min(heights):.1f}..{np.max(heights):.1f} m outside [{veh.h_min_m:g}, {veh.h_max_m:g}]"
-        )
+    if (why := height_violation(p, curve, veh.h_min_m, veh.h_max_m)) is not None:
+        reasons.append(why)
     clear = np.concatenate([clearance_m(p, mission), clearance_m(curve, mission)])
     min_clear = float(np.min(clear)) if clear.size else float("inf")
     if min_clear < 0.0:

@@ -55,12 +55,11 @@ from companion.planning.baselines.dwa_cost import (
 from companion.planning.bspline import M4, state_controls
 from companion.planning.channel import Channel
 from companion.planning.check import (
-    HEIGHT_TOL_M,
     LIMIT_TOL,
-    SPLINE_HEIGHT_TOL_M,
     START_POSITION_TOL_M,
     check_trajectory,
     flown_samples,
+    height_violation,
 )
 from companion.planning.corridor import find_corridors, worst_case_jammers
 from companion.planning.initial_path import flight_height_m
@@ -432,12 +431,8 @@ class DwaPlanner:
             reasons.append(f"speed {np.max(speed):.2f} m/s > v_max {veh.v_max_mps:g}")
         if float(np.max(accel)) > veh.a_max_mps2 * (1 + LIMIT_TOL):
             reasons.append(f"acceleration {np.max(accel):.2f} m/s² > a_max {veh.a_max_mps2:g}")
-        curve = flown_samples(traj, 10.0)
-        h = np.concatenate([traj.p[:, 2], curve[:, 2]])
-        low = min(float(traj.p[:, 2].min()) + HEIGHT_TOL_M, float(curve[:, 2].min()) + SPLINE_HEIGHT_TOL_M)
-        high = max(float(traj.p[:, 2].max()) - HEIGHT_TOL_M, float(curve[:, 2].max()) - SPLINE_HEIGHT_TOL_M)
-        if low < veh.h_min_m or high > veh.h_max_m:
-            reasons.append(f"height {h.min():.1f}..{h.max():.1f} m outside [{veh.h_min_m:g}, {veh.h_max_m:g}]")
+        if (why := height_violation(traj.p, flown_samples(traj, 10.0), veh.h_min_m, veh.h_max_m)) is not None:
+            reasons.append(why)
         if clear < 0.0:
             reasons.append(f"obstacle violated by {-clear:.2f} m (eq. 44, slots and B-spline)")
         if float(np.linalg.norm(traj.p[0] - state.p)) > START_POSITION_TOL_M:
