@@ -72,12 +72,18 @@ def _cmd_plan(args: argparse.Namespace) -> int:
                      for s in result.sensors)
     print(f"{mission.name}: feasible={result.feasible} T={result.trajectory.n_slots * result.trajectory.slot_s:.0f} s "
           f"clearance={result.min_clearance_m:.1f} m {bits} solve={result.stats.ms:.0f} ms "
-          f"({result.stats.iterations} it, {result.stats.status}) -> {out}")
+          f"({result.stats.iterations} it, {result.stats.status}{_gap(result.stats)}) -> {out}")
     if not result.feasible:
         for reason in result.reasons:
             print(f"{args.mission}: infeasible: {reason}", file=sys.stderr)
         return 3
     return 0
+
+
+def _gap(stats: Any) -> str:
+    """", gap 3.1e-03" for a plan whose SCA stopped before its tolerance (docs/flight-record.md, "Plan file")."""
+    gap = float(stats.gap)
+    return f", gap {gap:.1e}" if stats.status == "max_iters" and gap == gap else ""
 
 
 def _add_planner_argument(parser: argparse.ArgumentParser) -> None:

@@ -30,12 +30,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.planning.channel import Channel
 from companion.planning.corridor import find_corridors
+from companion.planning.leg_profile import leg_positions
 from companion.planning.obstacles import correct_path, segments_clear
-from companion.planning.ordering import visit_order
+from companion.planning.ordering import best_order
 from companion.planning.types import Corridor, InitialPath, Unservable, VehicleState
+from companion.planning.visit_costs import site_xy, visit_costs
 from uavdc.mission import Mission
 
-__all__ = ["build_initial_path", "flight_height_m", "leg_positions", "min_time_s"]
+__all__ = ["build_initial_path", "flight_height_m"]
 
 FloatArray = NDArray[np.float64]
 
@@ -49,63 +51,6 @@ def flight_height_m(mission: Mission, height_m: float | None = None) -> float:
     """The planned flight height: ``height_m`` or the h of ``start``, clamped to [h_min, h_max]."""
     h = mission.start[2] if height_m is None else height_m
     return float(min(max(h, mission.vehicle.h_min_m), mission.vehicle.h_max_m))
-
-
-def _profile(dist_m: float, v0: float, v1: float, v_max: float, a_max: float) -> tuple[float, float, float, float]:
-    """Trapezoid/triangle along dist_m from speed v0 to v1: (v0, v1, peak, total time)."""
-    v0 = min(max(v0, 0.0), v_max, math.sqrt(v1 * v1 + 2.0 * a_max * dist_m))
-    v1 = min(max(v1, 0.0), v_max, math.sqrt(v0 * v0 + 2.0 * a_max * dist_m))
-    peak = min(v_max, math.sqrt(a_max * dist_m + 0.5 * (v0 * v0 + v1 * v1)))
-    peak = max(peak, v0, v1)
-    d1 = (peak * peak - v0 * v0) / (2.0 * a_max)
-    d3 = (peak * peak - v1 * v1) / (2.0 * a_max)
-    cruise = max(dist_m - d1 - d3, 0.0)  # docs/paper-corrections.md, (57): triangular when short, never negative
-    t = (peak - v0) / a_max + (peak - v1) / a_max + (cruise / peak if peak > 0.0 else 0.0)
-    return v0, v1, peak, t
-
-
-def min_time_s(dist_m: float, v_max: float, a_max: float, v0: float = 0.0, v1: float = 0.0) -> float:
-    """Minimum time of a straight leg of dist_m between speeds v0 and v1 (eqs. 55-56, continuous)."""
-    return _profile(dist_m, v0, v1, v_max, a_max)[3]
-
-
-def _arc(tau: FloatArray, dist_m: float, v0: float, v1: float, peak: float, a_max: float) -> FloatArray:
-    """Distance travelled at times tau on the accelerate-cruise-decelerate profile (57)."""
-    t1 = (peak - v0) / a_max
-    d1 = v0 * t1 + 0.5 * a_max * t1 * t1
-    t3 = (peak - v1) / a_max
-    d3 = v1 * t3 + 0.5 * a_max * t3 * t3
-    cruise = max(dist_m - d1 - d3, 0.0)
-    tc = cruise / peak if peak > 0.0 else 0.0
-    acc = v0 * tau + 0.5 * a_max * tau * tau
-    cru = d1 + peak * (tau - t1)
-    td = tau - t1 - tc
-    dec = d1 + cruise + peak * td - 0.5 * a_max * td * td
-    s = np.where(tau < t1, acc, np.where(tau < t1 + tc, cru, dec))
-    return np.asarray(np.clip(s, 0.0, dist_m), dtype=float)
-
-
-def leg_positions(
-    p_from: ArrayLike, p_to: ArrayLike, slot_s: float, v_max: float, a_max: float, v0: float = 0.0, v1: float = 0.0
-) -> FloatArray:
-    """Slot positions (n, 3) of a full-speed leg, excluding p_from and ending exactly at p_to (eq. 57).
-
-    The continuous profile takes T; it is sampled at n = ceil(T/δ) slots spread over
-    the whole leg (the slot grid stretches it slightly, which only lowers speed and
-    acceleration). Positions are along the unit direction of the leg (docs/paper-corrections.md, (57)).
-    """
-    a = np.asarray(p_from, dtype=float)
-    b = np.asarray(p_to, dtype=float)
-    d = b - a
-    dist = float(np.linalg.norm(d))
-    if dist < 1e-9:
-        return np.zeros((0, 3))
-    v0c, v1c, peak, t = _profile(dist, v0, v1, v_max, a_max)
-    n = max(math.ceil(t / slot_s - 1e-9), 1)
-    tau = np.arange(1, n + 1, dtype=float) * (t / n)
-    s = _arc(tau, dist, v0c, v1c, peak, a_max)
-    s[-1] = dist
-    return np.asarray(a + (s / dist)[:, None] * d[None, :], dtype=float)
 
 
 def _enter_param(c: Corridor, x0: FloatArray, x1: FloatArray) -> float:
@@ -315,6 +260,27 @@ def _lay_out(
     return layout, needed
 
 
+def _visit_order(
+    mission: Mission,
+    p0: FloatArray,
+    goal: FloatArray,
+    corridors: tuple[Corridor | Unservable, ...],
+    served: list[int],
+    sensor_xy: FloatArray,
+    h: float,
+) -> tuple[int, ...]:
+    """The served SNs in the order of least flight time (:mod:`~companion.planning.visit_costs`; exact up to 8)."""
+    sites = []
+    for k in served:
+        cor = corridors[k]
+        assert isinstance(cor, Corridor)
+        sites.append(site_xy(cor, sensor_xy[k]))
+    if not sites:
+        return ()
+    order = best_order(visit_costs(mission, p0[:2], goal[:2], sites, h))
+    return tuple(served[i] for i in order)
+
+
 def build_initial_path(
     mission: Mission,
     channel: Channel,
@@ -332,7 +298,7 @@ def build_initial_path(
 
     ``bits_remaining`` (K,) is what each SN still has to deliver; SNs with <= 0 bits
     or without a corridor are skipped (their corridor entry says why). Steps: the
-    corridors (Algorithm 1), the visit order, the legs and dwells
+    corridors (Algorithm 1), the visit order (:func:`_visit_order`), the legs and dwells
     (:func:`_lay_out`), the obstacle correction (Algorithm 3) with the re-timing
     of stretched steps and the dwell slots it pushed out of a corridor made up.
     """
@@ -355,7 +321,7 @@ def build_initial_path(
     served = [k for k in range(n_sn) if bits[k] > 0.0 and isinstance(corridors[k], Corridor)]
     goal = np.asarray(mission.goal, dtype=float)
     p0 = np.asarray(state.p, dtype=float).reshape(3)
-    order = visit_order(p0[:2], goal[:2], channel.sensor_pos[served, :2], served) if served else ()
+    order = _visit_order(mission, p0, goal, corridors, served, channel.sensor_pos[:, :2], h)
     layout, needed = _lay_out(mission, channel, state, corridors, order, bits, h)
     pts, dwell = layout.positions(), layout.dwell(n_sn, served)
     if avoid_obstacles and mission.obstacles:

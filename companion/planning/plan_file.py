@@ -67,6 +67,7 @@ def plan_to_json(result: PlanResult, mission: Mission) -> dict[str, Any]:
             "status": result.stats.status,
             "objective": _num(result.stats.objective),
             "initializer": result.stats.initializer,
+            "gap": _num(result.stats.gap),
         },
         "reasons": list(result.reasons),
         "notes": list(result.notes),

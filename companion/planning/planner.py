@@ -5,7 +5,8 @@ From ``mission.start`` at rest with the jammers at t0 (the truth from
 with a note), through the planning pipeline of
 :func:`~companion.planning.pipeline.plan.plan_from_state` with its offline
 options (attempts iterated to the tolerance, the horizon compressed towards
-minimum time, then polished). The plan file is
+minimum time, then polished), or — for a long plan — as a sweep of bounded
+windows (:mod:`~companion.planning.pipeline.sweep`). The plan file is
 :func:`~companion.planning.plan_file.plan_to_json`.
 """
 
@@ -19,6 +20,7 @@ import numpy as np
 from companion.planning.context import context_for
 from companion.planning.pipeline.plan import plan_from_state
 from companion.planning.pipeline.request import InitialPathBuilder, PlanOptions, PlanRequest, PlanTools
+from companion.planning.pipeline.sweep import SWEEP_ABOVE_SLOTS, dwell_slots, plan_in_windows
 from companion.planning.qp.pool import SolverPool
 from companion.planning.qp.protocol import QpBackend
 from companion.planning.types import JammerEstimate, PlanResult, VehicleState
@@ -37,6 +39,8 @@ def plan_mission(
     backend: QpBackend | str = QpBackend.DENSE_DAQP,
     builder: InitialPathBuilder | None = None,
     compress: bool = True,
+    sweep: bool | None = None,
+    pool: SolverPool | None = None,
     clock: Callable[[], float] = time.perf_counter,
 ) -> PlanResult:
     """The offline global plan from ``mission.start`` at rest.
@@ -48,7 +52,11 @@ def plan_mission(
     (:class:`~companion.planning.qp.protocol.QpBackend`; PlanningError for another
     name). ``compress`` shortens the initial path's generous horizon towards
     minimum time (:func:`~companion.planning.pipeline.finish.compress`); without
-    it N is the initial path's. Infeasibility is reported in the result
+    it N is the initial path's. ``sweep``: plan in bounded windows
+    (:func:`~companion.planning.pipeline.sweep.plan_in_windows`); None does so when
+    the whole-horizon problem would have more than SWEEP_ABOVE_SLOTS dwell slots (a long dwell) and the initial path
+    is the CFC one. ``pool``: the QP backends to plan with (default: a new pool of
+    ``backend``). Infeasibility is reported in the result
     (``feasible=False``, ``reasons``).
     """
     if initializer == "astar" and builder is None:
@@ -57,10 +65,13 @@ def plan_mission(
         builder = build_astar_initial_path
     elif initializer != "cfc":
         raise PlanningError(f"initializer '{initializer}' is not a global planner (use cfc or astar)")
-    pool = SolverPool(QpBackend.parse(backend))
+    pool = pool or SolverPool(QpBackend.parse(backend))
     ctx = context_for(mission, jammers, t0_s=t0_s, initializer=initializer)
     bits = np.array([s.data_bits for s in mission.sensors], dtype=float)
     request = PlanRequest.of(ctx, VehicleState.at_rest(mission.start, t_s=t0_s), bits)
-    return plan_from_state(
-        request, PlanOptions(compress=compress), tools=PlanTools(pool=pool, builder=builder, clock=clock)
-    )
+    tools = PlanTools(pool=pool, builder=builder, clock=clock)
+    if sweep is None:
+        sweep = builder is None and dwell_slots(request) > SWEEP_ABOVE_SLOTS
+    if sweep:
+        return plan_in_windows(request, PlanOptions(), tools=tools)[0]
+    return plan_from_state(request, PlanOptions(compress=compress), tools=tools)

@@ -477,6 +477,14 @@ class ScaOutcome:
     best: QpSolution | None = None
     out_of_time: bool = False
 
+    @property
+    def gap(self) -> float:
+        """Relative change of the objective in the last iteration (NaN after a single one)."""
+        if len(self.objectives) < 2:
+            return 0.0 if self.converged else math.nan
+        prev, last = self.objectives[-2], self.objectives[-1]
+        return abs(last - prev) / max(abs(prev), 1e-9)
+
 
 def _active_slacks(sol: QpSolution, tol: float = 1e-4) -> tuple[SlackActive, ...]:
     """The slacks of ``sol`` above ``tol``: the linearised rows they soften did not hold."""

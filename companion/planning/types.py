@@ -7,6 +7,7 @@ the arrays as read-only.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -143,11 +144,16 @@ class Trajectory:
 
 @dataclass(frozen=True, slots=True)
 class SolveStats:
+    """How a plan was solved. ``gap``: the relative change of the SCA objective in the last iteration
+    of the run that made the plan (<= ``sca_tol`` when it converged; the remaining gap when it
+    stopped at ``max_iters``; NaN when no SCA ran)."""
+
     ms: float
     iterations: int
     status: SolveStatus
     objective: float
     initializer: str
+    gap: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)

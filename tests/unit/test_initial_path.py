@@ -12,7 +12,8 @@ import pytest
 
 from companion.planning.channel import Channel
 from companion.planning.context import channel_with_jammers, jammers_at_start
-from companion.planning.initial_path import build_initial_path, leg_positions, min_time_s
+from companion.planning.initial_path import build_initial_path
+from companion.planning.leg_profile import leg_positions, min_time_s
 from companion.planning.obstacles import segments_clear
 from companion.planning.ordering import path_length_m, visit_order
 from companion.planning.types import Corridor, InitialPath, Unservable, VehicleState

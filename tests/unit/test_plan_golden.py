@@ -1,9 +1,14 @@
 """The shipped missions' offline plans are the plans of the reference main (objective to 1e-9 relative).
 
 ``tests/data/golden/plan_objectives.json`` holds, per shipped mission and initializer, the objective,
-feasibility and SCA iteration count of ``companion plan`` before the planning pipeline was restructured.
-A refactor must reproduce them; a deliberate change to the method regenerates the file and says why in
-its commit.
+feasibility and SCA iteration count of the whole-horizon ``companion plan`` (first: before the planning
+pipeline was restructured; regenerated since when the polish began at the smallest proximal weight).
+A refactor must reproduce them; a deliberate change to the method regenerates the file
+(``scripts/gen_golden_plans.py``) and says why in its commit.
+
+The whole-horizon pipeline is held to them (``sweep=False``): ``companion plan`` sweeps a long plan in
+bounded windows instead (multi-sensor.json and three-sensors-long-dwell.json are long enough), and
+that path has its own tests (``test_plan_sweep.py``).
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ GOLDEN = json.loads((ROOT / "tests" / "data" / "golden" / "plan_objectives.json"
 def test_plan_objective_matches_reference(key: str) -> None:
     stem, initializer = key.split("/")
     want = GOLDEN[key]
-    result = plan_mission(load_mission(ROOT / "missions" / f"{stem}.json"), initializer=initializer)
+    result = plan_mission(load_mission(ROOT / "missions" / f"{stem}.json"), initializer=initializer, sweep=False)
     assert result.feasible == want["feasible"]
     assert result.stats.iterations == want["iterations"]
     assert result.stats.objective == pytest.approx(want["objective"], rel=1e-9)

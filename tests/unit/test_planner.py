@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from companion.planning.context import context_for
-from companion.planning.initial_path import min_time_s
+from companion.planning.leg_profile import min_time_s
 from companion.planning.plan_file import plan_to_json
 from companion.planning.planner import plan_mission
 from companion.planning.qp.protocol import QpBackend
@@ -32,8 +32,9 @@ def plans() -> dict[str, tuple[Mission, PlanResult]]:
     out = {}
     for name in sorted({*PAPER, *SWEEP}):
         m = load_mission(MISSION_DIR / f"{name}.json")
-        # Horizon compression only where a test needs it (Q = 0 timing); it has its own test.
-        out[name] = (m, plan_mission(m, compress=name == "paper-data-0"))
+        # Horizon compression only where a test needs it (Q = 0 timing); it has its own test. The
+        # whole-horizon pipeline throughout (the paper's data sweep; long plans' sweep: test_plan_sweep.py).
+        out[name] = (m, plan_mission(m, compress=name == "paper-data-0", sweep=False))
     return out
 
 
@@ -109,7 +110,8 @@ def test_plan_file_has_the_documented_fields(plans: dict[str, tuple[Mission, Pla
     assert doc["sensors"][0]["bits_required"] == m.sensors[0].data_bits
     assert doc["corridors"] and doc["corridors"][0]["sensor_id"] == "sn1" and len(doc["corridors"][0]["polygon"]) >= 3
     assert doc["min_clearance_m"] == pytest.approx(res.min_clearance_m, abs=1e-5)
-    assert set(doc["solve"]) == {"ms", "iterations", "status", "objective", "initializer"}
+    assert set(doc["solve"]) == {"ms", "iterations", "status", "objective", "initializer", "gap"}
+    assert doc["solve"]["gap"] is None or doc["solve"]["gap"] >= 0.0
     assert doc["solve"]["initializer"] == "cfc"
 
 

@@ -14,7 +14,7 @@ from companion.motion import mission_jammers_at
 from companion.planning.bspline import UniformBSpline
 from companion.planning.check import check_trajectory, clearance_m
 from companion.planning.context import context_for, per_slot_jammers
-from companion.planning.initial_path import leg_positions
+from companion.planning.leg_profile import leg_positions
 from companion.planning.pipeline.guide import guide_trajectory, with_hovers
 from companion.planning.qp.protocol import QpSolution, QpStatus
 from companion.planning.reasons import BudgetExhausted, InfeasibleKind

@@ -50,7 +50,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.planning.channel import Channel
 from companion.planning.corridor import find_corridors, worst_case_jammers
-from companion.planning.initial_path import flight_height_m, leg_positions
+from companion.planning.initial_path import flight_height_m
+from companion.planning.leg_profile import leg_positions
 from companion.planning.ordering import visit_order
 from companion.planning.types import Corridor, InitialPath, Unservable, VehicleState
 from uavdc.errors import PlanningError

@@ -344,6 +344,7 @@ def run_attempt(run: PlanRun, attempt: Attempt, memory: Memory, iterations: int)
         status="converged" if outcome.converged or outcome.accepted else "max_iters",
         objective=effort(problem.weights, traj.v, traj.a, traj.j),
         initializer=run.ctx.initializer,
+        gap=0.0 if outcome.converged else outcome.gap,
     )
     slacks = outcome.slacks if kept is outcome.solution else ()
     result = PlanResult(

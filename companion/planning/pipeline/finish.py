@@ -17,12 +17,12 @@ from dataclasses import replace
 import numpy as np
 
 from companion.planning.context import per_slot_jammers
-from companion.planning.initial_path import min_time_s
+from companion.planning.leg_profile import min_time_s
 from companion.planning.pipeline.attempt import CheckedIterates
 from companion.planning.pipeline.horizon import MIN_SLOTS, resample
 from companion.planning.pipeline.run import PlanRun, trajectory_of
 from companion.planning.reasons import BudgetExhausted, InfeasibleReason, NoPlanPassed, texts
-from companion.planning.sca import ScaOutcome, ScaProblem, run_sca, update_masks
+from companion.planning.sca import ScaConfig, ScaOutcome, ScaProblem, run_sca, update_masks
 from companion.planning.types import PlanResult, SolveStats, SolveStatus, Trajectory
 from uavdc.errors import SolverFailed
 
@@ -146,13 +146,21 @@ def compress(run: PlanRun, result: PlanResult) -> PlanResult:
 
 
 def polish(run: PlanRun, result: PlanResult) -> PlanResult:
-    """Algorithm 4 to its tolerance from a feasible plan; kept only if it passes the exact check too."""
+    """Algorithm 4 to its tolerance from a feasible plan; kept only if it passes the exact check too.
+
+    It starts with the smallest proximal weight (``prox_min``): the reference is
+    already a verified plan, so the trust region need not hold it back, and it
+    still grows wherever the exact rate falls short of the model. (From the cold
+    plan's weight the iterates crept: on the shipped missions the objective still
+    fell by 0.3-1 % per iteration after 20, and ended 10-17 % above its value at
+    convergence; from ``prox_min`` they converge in 2-19 iterations.)
+    """
     mission, ctx = run.mission, run.ctx
     tr = result.trajectory
     jam_slots = per_slot_jammers(ctx, tr.p)
-    problem = ScaProblem.build(
-        mission, ctx.channel, run.state, tr.n_slots, jam_slots, run.bits, config=run.options.config
-    )
+    config = run.options.config or ScaConfig()
+    config = replace(config, prox_data=config.prox_min)
+    problem = ScaProblem.build(mission, ctx.channel, run.state, tr.n_slots, jam_slots, run.bits, config=config)
     kappa, _, _ = update_masks(problem, tr.p, None, None)
     best = result
     iterations = result.stats.iterations
@@ -171,7 +179,10 @@ def polish(run: PlanRun, result: PlanResult) -> PlanResult:
                 sensors=chk.sensors,
                 min_clearance_m=chk.min_clearance_m,
                 stats=replace(
-                    result.stats, status="converged" if out.converged else "max_iters", objective=out.solution.effort
+                    result.stats,
+                    status="converged" if out.converged else "max_iters",
+                    objective=out.solution.effort,
+                    gap=0.0 if out.converged else out.gap,
                 ),
                 verified_until_s=float(traj.t_s[chk.verified_slots]),
                 notes=ctx.notes + texts(out.slacks),

@@ -50,9 +50,10 @@ from numpy.typing import NDArray
 from companion.planning.bspline import state_controls
 from companion.planning.check import clearance_m
 from companion.planning.context import PlanContext, per_slot_jammers
-from companion.planning.initial_path import flight_height_m, leg_positions
+from companion.planning.initial_path import flight_height_m
+from companion.planning.leg_profile import leg_positions
 from companion.planning.obstacles import segments_clear
-from companion.planning.sca import polytope_limits
+from companion.planning.sca import ScaConfig, polytope_limits
 from companion.planning.types import InitialPath, Trajectory
 from uavdc.mission import Mission
 
@@ -61,6 +62,7 @@ __all__ = [
     "PIN_SEARCH",
     "dwell_request",
     "guide_trajectory",
+    "hover_height_m",
     "pin_slot",
     "trim_dwell",
     "with_hovers",
@@ -73,14 +75,18 @@ BoolArray = NDArray[np.bool_]
 PIN_SEARCH = 8
 # A dwell sized by the exact rate asks for this much more than the data (the SCA's data rows
 # ask for 3 % more).
-DWELL_MARGIN = 1.15
+DWELL_MARGIN = 1.03
+# Algorithm 2 is asked for no more than this many slots of dwell per SN (its points, and the cost of
+# Algorithm 3's correction, grow with them); the hover is sized by the exact rate afterwards.
+DWELL_REQUEST_SLOTS = 60
 # Fraction of the polytope's limits a pin state may use (the head's last slots must reach it), and
 # the obstacle clearance (eq. 44 margin) of the tail around it.
 PIN_LIMIT_FRACTION = 0.98
 PIN_CLEARANCE_M = 1.0
-# A dwell's hover descends to this height above h_min, at this fraction of the polytope's v_z, a_z.
-# (Half: a vehicle that tracks the descent loosely can still stop above h_min at the SCA's a_z.)
-HOVER_ABOVE_MIN_M = 2.0
+# A dwell's hover descends to this height above the SCA's lowest height (h_min plus its margin),
+# at this fraction of the polytope's v_z, a_z (a vehicle that tracks the descent loosely can still
+# stop above h_min at the SCA's a_z).
+HOVER_ABOVE_MIN_M = 0.5
 DESCENT_FRACTION = 0.5
 
 
@@ -189,14 +195,73 @@ def _leg(length_m: float, slot_s: float, v_max: float, a_max: float, v0: float, 
     return leg_positions(np.zeros(3), np.array([length_m, 0.0, 0.0]), slot_s, v_max, a_max, v0=v0, v1=v1)[:, 0]
 
 
+def hover_height_m(mission: Mission, config: ScaConfig | None) -> float:
+    """The height a dwell hovers at: HOVER_ABOVE_MIN_M above the lowest height the SCA may plan.
+
+    The rate (11) grows as the vehicle comes down towards the SN, so the hover is
+    as low as the SCA's height rows allow (h_min plus ``config.height_margin_m``,
+    the room a replanning vehicle keeps for its tracking error).
+    """
+    margin = 0.0 if config is None else max(config.height_margin_m, 0.0)
+    return min(mission.vehicle.h_min_m + margin + HOVER_ABOVE_MIN_M, mission.vehicle.h_max_m)
+
+
+def _hover_point(ctx: PlanContext, top: FloatArray, k: int, rate_top: float, hover_h_m: float) -> FloatArray:
+    """The best hover point of SN k reachable from ``top`` (the polyline's best point) by a clear straight line.
+
+    Candidates: ``top`` itself, ``top`` lowered to the hover height, and the
+    point over the SN at the hover height and at ``top``'s height (the corridor
+    is cut at the flight height; the rate (11) is highest over the SN and lower
+    down). The hover height is ``hover_h_m`` (:func:`hover_height_m`; never above ``top``).
+    """
+    mission = ctx.mission
+    h_hover = min(hover_h_m, float(top[2]))
+    sn = ctx.channel.sensor_pos[k]
+    cands = np.array(
+        [
+            [top[0], top[1], h_hover],
+            [sn[0], sn[1], h_hover],
+            [sn[0], sn[1], top[2]],
+        ]
+    )
+    rates = ctx.channel.effective_rate_bps(cands, k, per_slot_jammers(ctx, cands))
+    best, best_rate = top, rate_top
+    for c, r in zip(cands, rates, strict=True):
+        if r > best_rate * (1.0 + 1e-6) and segments_clear(np.vstack([top, c]), mission):
+            best, best_rate = c, float(r)
+    return np.asarray(best, dtype=float)
+
+
+def _meet(horiz: FloatArray, vert: FloatArray, top: FloatArray, hover_at: FloatArray) -> FloatArray:
+    """Slot positions that fly ``horiz`` (n_h, 3) in the xy plane while ``vert`` (n_v,) changes the height.
+
+    The horizontal motion comes first and the height change ends with it, so the
+    two overlap as much as the slower one allows: n = max(n_h, n_v) slots; the
+    positions stay at ``top``'s height until the height change starts, and at
+    ``hover_at``'s xy once the horizontal motion has ended.
+    """
+    n = max(horiz.shape[0], vert.shape[0])
+    xy = np.vstack([horiz[:, :2], np.repeat(hover_at[None, :2], n - horiz.shape[0], axis=0)])
+    z = np.concatenate([np.full(n - vert.shape[0], float(top[2])), vert])
+    return np.column_stack([xy, z])
+
+
 def _sized_dwell(
-    ctx: PlanContext, seg: FloatArray, k: int, bits_k: float, v_in: float, v_out: float, slot: float
+    ctx: PlanContext,
+    seg: FloatArray,
+    k: int,
+    bits_k: float,
+    speeds: tuple[float, float],
+    slot: float,
+    hover_h_m: float,
 ) -> tuple[FloatArray, NDArray[np.bool_]] | None:
     """The dwell of SN k along the polyline ``seg`` sized by the exact rate: its points after seg[0], and which collect.
 
-    Approach the polyline's best point at full speed, stop; descend towards h_min
-    where that raises the rate and clears the obstacles; hover for what is still
-    missing of ``bits_k`` · DWELL_MARGIN; climb back and leave at full speed.
+    Approach the polyline's best point at full speed and go on to the best hover
+    point near it (:func:`_hover_point`: lower, over the SN), descending on the
+    way where the straight lines clear the obstacles (else after stopping); hover
+    for what is still missing of ``bits_k`` · DWELL_MARGIN; leave the same way
+    back, climbing while under way, and exit along the polyline at full speed.
     None when the best point does not reach r_th.
     """
     mission = ctx.mission
@@ -209,43 +274,56 @@ def _sized_dwell(
     if rate[b] <= 0.0:
         return None
     s_b = float(cum[b])
-    approach = _along(cum, seg, _leg(s_b, slot, veh.v_max_mps, veh.a_max_mps2, v_in, 0.0))
-    depart = _along(cum, seg, s_b + _leg(float(cum[-1]) - s_b, slot, veh.v_max_mps, veh.a_max_mps2, 0.0, v_out))
     top = seg[b]
-    low = top.copy()
-    low[2] = max(veh.h_min_m + HOVER_ABOVE_MIN_M, min(top[2], veh.h_min_m + HOVER_ABOVE_MIN_M))
-    down = np.zeros((0, 3))
-    hover_at = top
-    if low[2] < top[2] - 1.0 and segments_clear(np.vstack([top, low]), mission):
-        r_low = rate_at(low[None, :], k, per_slot_jammers(ctx, low[None, :]))[0]
-        if r_low > rate[b]:
-            down = leg_positions(top, low, slot, DESCENT_FRACTION * v_z, DESCENT_FRACTION * a_z)
-            hover_at = low
-    up = np.vstack([down[-2::-1], top[None, :]]) if down.shape[0] else np.zeros((0, 3))
-    moving = np.vstack([approach, down, up, depart])
+    hover_at = _hover_point(ctx, top, k, float(rate[b]), hover_h_m)
+    v_in, v_out = speeds
+    # Horizontal: along the polyline to ``top``, then straight to the hover point's xy (and back).
+    v_max, a_max = veh.v_max_mps, veh.a_max_mps2
+    over = np.array([hover_at[0], hover_at[1], top[2]])
+    to_top = _along(cum, seg, _leg(s_b, slot, v_max, a_max, v_in, 0.0))
+    to_over = leg_positions(top, over, slot, v_max, a_max)
+    back = leg_positions(over, top, slot, v_max, a_max)
+    from_top = _along(cum, seg, s_b + _leg(float(cum[-1]) - s_b, slot, v_max, a_max, 0.0, v_out))
+    if to_top.shape[0] == 0 and back.shape[0] == 0:
+        to_top = top[None, :]
+    down = leg_positions(over, hover_at, slot, DESCENT_FRACTION * v_z, DESCENT_FRACTION * a_z)[:, 2]
+    up = leg_positions(hover_at, over, slot, DESCENT_FRACTION * v_z, DESCENT_FRACTION * a_z)[:, 2]
+    horiz_in = np.vstack([to_top, to_over]) if to_over.shape[0] else to_top
+    approach = _meet(horiz_in, down, top, hover_at)
+    if not segments_clear(np.vstack([seg[:1], approach]), mission):
+        # Descend only once over the hover point (its vertical line is clear: _hover_point).
+        approach = np.vstack([horiz_in, np.column_stack([np.repeat(hover_at[None, :2], down.size, axis=0), down])])
+    horiz_out = np.vstack([back, from_top]) if back.shape[0] else from_top
+    # Leaving mirrors arriving: the climb starts at once and the horizontal motion with it.
+    depart = _meet(horiz_out[::-1], up[::-1], top, hover_at)[::-1]
+    if not segments_clear(np.vstack([hover_at[None, :], depart]), mission):
+        depart = np.vstack([np.column_stack([np.repeat(hover_at[None, :2], up.size, axis=0), up]), horiz_out])
+    moving = np.vstack([approach, depart])
     got = float(np.sum(rate_at(moving, k, per_slot_jammers(ctx, moving)))) * slot
     r_hover = float(rate_at(hover_at[None, :], k, per_slot_jammers(ctx, hover_at[None, :]))[0])
     if r_hover <= 0.0:
         return None
     n_hover = max(math.ceil((bits_k * DWELL_MARGIN - got) / (r_hover * slot)), 0)
-    pts = np.vstack([approach, down, np.repeat(hover_at[None, :], n_hover, axis=0), up, depart])
-    collects = np.zeros(pts.shape[0], dtype=bool)
-    collects[approach.shape[0] : approach.shape[0] + down.shape[0] + n_hover + up.shape[0]] = True
+    pts = np.vstack([approach, np.repeat(hover_at[None, :], n_hover, axis=0), depart])
+    # The data slots: everything off the polyline's best point's approach and exit (lower, or nearer the SN).
+    off = (np.abs(pts[:, 2] - top[2]) > 0.1) | (np.linalg.norm(pts[:, :2] - top[None, :2], axis=1) > 0.1)
+    collects = off.copy()
+    collects[approach.shape[0] : approach.shape[0] + n_hover] = True
     return pts, collects
 
 
-def dwell_request(ctx: PlanContext, bits: FloatArray) -> FloatArray | None:
+def dwell_request(ctx: PlanContext, bits: FloatArray, hover_h_m: float) -> FloatArray | None:
     """The data to ask Algorithm 2 for so that its dwells are about as long as :func:`trim_dwell` makes them.
 
     Algorithm 2 sizes a dwell at r_th; SN k is asked for Q_k r_th / r_k instead,
     r_k the exact rate (worst-case jammers) over the SN at the flight height or
-    at the hover height, whichever is better. The initial path is then no longer
+    at the hover height ``hover_h_m``, whichever is better. The initial path is then no longer
     than needed before Algorithm 3 corrects it for the obstacles (its cost grows
     with the points), and :func:`trim_dwell` sizes every dwell by the rates along
-    it all the same. None: nothing to scale.
+    it all the same; the ask is capped at DWELL_REQUEST_SLOTS slots at r_th (the
+    hover, not Algorithm 2's crossing, takes a long dwell). None: nothing to scale.
     """
     mission = ctx.mission
-    veh = mission.vehicle
     r_th = ctx.channel.min_rate_bps
     h = flight_height_m(mission)
     ask = bits.copy()
@@ -253,14 +331,15 @@ def dwell_request(ctx: PlanContext, bits: FloatArray) -> FloatArray | None:
         if bits[k] <= 0.0:
             continue
         xy = ctx.channel.sensor_pos[k, :2]
-        pts = np.array([[xy[0], xy[1], h], [xy[0], xy[1], max(veh.h_min_m + HOVER_ABOVE_MIN_M, min(h, veh.h_max_m))]])
+        pts = np.array([[xy[0], xy[1], h], [xy[0], xy[1], min(hover_h_m, h)]])
         rate = float(np.max(ctx.channel.effective_rate_bps(pts, k, per_slot_jammers(ctx, pts))))
         if rate > r_th:
-            ask[k] = bits[k] * r_th / rate
+            # Algorithm 2 only has to cross the corridor: a longer dwell is hovered, not flown.
+            ask[k] = min(bits[k] * r_th / rate, DWELL_REQUEST_SLOTS * r_th * mission.planner.slot_s)
     return ask if np.any(ask < bits) else None
 
 
-def trim_dwell(ctx: PlanContext, init: InitialPath, bits: FloatArray) -> InitialPath:
+def trim_dwell(ctx: PlanContext, init: InitialPath, bits: FloatArray, hover_h_m: float) -> InitialPath:
     """``init`` with every SN's dwell sized by the exact rate (11): approach, hover at its best point, leave.
 
     Algorithm 2 gives SN k ceil(Q_k / (r_th δ)) slots at constant speed across its
@@ -286,7 +365,7 @@ def trim_dwell(ctx: PlanContext, init: InitialPath, bits: FloatArray) -> Initial
         seg = pos[i0 : i1 + 1]
         v_in = float(np.linalg.norm(pos[i0 + 1] - pos[i0])) / slot
         v_out = float(np.linalg.norm(pos[i1] - pos[i1 - 1])) / slot
-        sized = _sized_dwell(ctx, seg, k, float(bits[k]), v_in, v_out, slot)
+        sized = _sized_dwell(ctx, seg, k, float(bits[k]), (v_in, v_out), slot, hover_h_m)
         if sized is None:
             continue
         pts, collects = sized

@@ -9,7 +9,7 @@ from companion.planning.budget import Deadline
 from companion.planning.check import CheckResult, check_trajectory
 from companion.planning.context import PlanContext
 from companion.planning.initial_path import build_initial_path
-from companion.planning.pipeline.guide import dwell_request, trim_dwell
+from companion.planning.pipeline.guide import dwell_request, hover_height_m, trim_dwell
 from companion.planning.pipeline.horizon import MIN_SLOTS
 from companion.planning.pipeline.request import PlanOptions, PlanRequest, PlanTools
 from companion.planning.qp.protocol import QpSolution, QpSolver
@@ -106,9 +106,10 @@ class PlanRun:
         asked for that much data (:func:`~companion.planning.pipeline.guide.dwell_request`).
         """
         if self._guide is None:
-            ask = dwell_request(self.ctx, self.bits)
+            hover_h = hover_height_m(self.mission, self.options.config)
+            ask = dwell_request(self.ctx, self.bits, hover_h)
             init = self.initial_path() if ask is None else self._build(ask)
-            self._guide = trim_dwell(self.ctx, init, self.bits)
+            self._guide = trim_dwell(self.ctx, init, self.bits, hover_h)
         return self._guide
 
     def plan_path(self) -> InitialPath:
