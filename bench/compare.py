@@ -28,6 +28,7 @@ from typing import Any
 from bench.claims import DATA_MISSIONS, ENVIRONMENTS, Claim, check_claims
 from bench.flight import with_overrides
 from bench.judge import row_starvation, row_timing
+from bench.oracle import oracle_markdown, oracle_transits
 from bench.runlog import Job, RunLog, add_run_options, chosen_planners, pending
 from bench.seeding import seeded
 from bench.stats import CellStats, aggregate, flight_metrics, markdown_table, md_cell, timing_markdown, timing_summary
@@ -155,11 +156,15 @@ def report(rows: Sequence[Mapping[str, Any]], *, config: Mapping[str, Any], out:
     # The same claims on the flights without starvation signs: what the planners did, not the machine.
     clean = check_claims(build_cells([r for r in rows if r.get("summary") and not row_starvation(r)]))
     fig_notes = overlay_figures(rows, figures) if figures is not None else []
+    oracles = {m: oracle_transits(load_mission(ROOT / "missions" / f"{m}.json"), int(config["seeds"]))
+               for m in ENVIRONMENTS.values()}
+    oracle_md, oracle_rows = oracle_markdown(oracles, cells, [p for p in PLANNERS if any(c[1] == p for c in cells)])
     md = [f"# Closed-loop comparison ({config['seeds']} seeds per cell, speedup {config['speedup']:g})\n",
           "Mean ± std over seeds; time, bits and energy over completed flights only; clearance and replan "
           "time over every flight with a summary.\n",
           "## Environments × planners\n", markdown_table(env_rows),
           "\n## Data volume (CFC, dynamic jamming)\n", markdown_table(data_rows),
+          "\n## Against the oracle plan (true jammer trajectories, `companion plan --oracle`)\n", oracle_md,
           "\n## The paper's claims\n", claims_markdown(claims, clean),
           "\n## Flights that did not complete\n", failures_markdown(rows),
           "\n## Flights with machine-starvation signs\n", starved_markdown(rows),
@@ -170,6 +175,7 @@ def report(rows: Sequence[Mapping[str, Any]], *, config: Mapping[str, Any], out:
     doc = {
         "config": dict(config),
         "cells": [{"mission": m, "planner": p, **cells[(m, p)].as_dict()} for m, p in order],
+        "oracle": oracle_rows,
         "claims": [c.as_dict() for c in claims],
         "claims_without_starved_flights": [c.as_dict() for c in clean],
         "flights": [{"key": r["key"], **r.get("meta", {}), "wall_s": r.get("wall_s"), "error": r.get("error"),

@@ -59,6 +59,7 @@ class Metric:
 
 METRICS: tuple[Metric, ...] = (
     Metric("mission_time_s", "mission time [s]", True, 1),
+    Metric("transit_s", "transit [s]", True, 1),
     Metric("bits_collected", "bits collected [kbit]", True, 1),
     Metric("paper_effort", "paper effort", True, 0),
     Metric("accel_integral", "∫|a|dt [m/s]", True, 1),
@@ -98,6 +99,7 @@ def flight_metrics(summary: Mapping[str, Any] | None) -> dict[str, float | None]
         return out
     out["completed"] = 1.0 if summary.get("completed") else 0.0
     out["mission_time_s"] = _num(summary.get("mission_time_s"))
+    out["transit_s"] = _num(summary.get("transit_s"))
     bits = [_num(s.get("bits_collected")) for s in summary.get("sensors") or [] if isinstance(s, Mapping)]
     out["bits_collected"] = sum(b or 0.0 for b in bits) / 1e3 if bits else 0.0
     energy = summary.get("energy") or {}

@@ -56,7 +56,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
     mission = load_mission(args.mission)
     initializer = args.initializer or mission.planner.initializer
-    result = plan_mission(mission, initializer=initializer)
+    result = plan_mission(mission, initializer=initializer, oracle=args.oracle)
     doc = plan_to_json(result, mission)
     out = Path(args.out)
     try:
@@ -255,6 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--initializer", choices=["cfc", "astar"], default=None,
                     help="initial path (default: the mission's planner.initializer)")
     pl.add_argument("--plot", default=None, metavar="PNG", help="also draw the plan to this PNG")
+    pl.add_argument("--oracle", action="store_true",
+                    help="plan with the simulator's true jammer trajectories (the mission's sim block)")
     pl.set_defaults(handler=_cmd_plan)
 
     sm = sub.add_parser("simulate", help="fly a mission closed-loop against the SITL and write its record")

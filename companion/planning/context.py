@@ -5,7 +5,8 @@ receding-horizon replanner) or from the mission's own jammers at a time (the
 offline plan, :func:`jammers_at_start`: the truth of ``mission.sim`` when
 present, else ``prior``; a jammer with neither is absent, with a note).
 :func:`per_slot_jammers` places every jammer, slot by slot, at its worst
-plausible position for a reference path.
+plausible position for a reference path — or, for an oracle plan
+(:func:`oracle_context`), at its true position at the slot's time.
 """
 
 from __future__ import annotations
@@ -20,9 +21,37 @@ from companion.planning.channel import Channel
 from companion.planning.types import JammerEstimate
 from uavdc.mission import Mission
 
-__all__ = ["PlanContext", "channel_with_jammers", "context_for", "jammers_at_start", "per_slot_jammers"]
+__all__ = [
+    "JammerPath",
+    "PlanContext",
+    "channel_with_jammers",
+    "context_for",
+    "jammers_at_start",
+    "oracle_context",
+    "per_slot_jammers",
+]
 
 FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class JammerPath:
+    """The true jammer trajectories of ``mission.sim``, slot by slot from ``t0_s`` (an oracle's knowledge)."""
+
+    mission: Mission
+    t0_s: float
+    slot_s: float
+
+    def along(self, n_states: int) -> FloatArray:
+        """(n_states, J, 3): every jammer at t0 + n δ, n = 0 .. n_states - 1, at its height."""
+        from companion.motion import jammers_xy
+
+        heights = np.array([j.height_m for j in self.mission.jammers], dtype=float)
+        out = np.empty((n_states, heights.size, 3))
+        for n in range(n_states):
+            out[n, :, :2] = jammers_xy(self.mission, self.t0_s + n * self.slot_s)
+            out[n, :, 2] = heights
+        return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,6 +65,8 @@ class PlanContext:
     jammer_ids: tuple[str, ...]
     initializer: str = "cfc"  # label in the plan's stats: which initial path the plan starts from
     notes: tuple[str, ...] = ()
+    # The oracle's true jammer trajectories (None: the jammers stay where ``jammers_xyh`` puts them).
+    jammer_path: JammerPath | None = None
 
 
 def jammers_at_start(
@@ -97,13 +128,34 @@ def context_for(
     )
 
 
+def oracle_context(mission: Mission, *, t0_s: float = 0.0, initializer: str = "cfc") -> PlanContext:
+    """The context of an oracle plan: every jammer on its true trajectory of ``mission.sim``.
+
+    Raises UsageError when the mission has no ``sim`` block or a jammer has no motion in it
+    (there is no truth to plan with).
+    """
+    from uavdc.errors import UsageError
+
+    if mission.sim is None:
+        raise UsageError(f"mission {mission.name!r} has no sim block: an oracle plan needs the true jammer motion")
+    missing = [j.id for j in mission.jammers if j.id not in mission.sim.jammer_motion]
+    if missing:
+        raise UsageError(f"mission {mission.name!r}: sim.jammer_motion has no motion for {', '.join(missing)}")
+    ctx = context_for(mission, None, t0_s=t0_s, initializer=initializer)
+    return replace(ctx, jammer_path=JammerPath(mission, t0_s, mission.planner.slot_s))
+
+
 def per_slot_jammers(ctx: PlanContext, ref: FloatArray) -> FloatArray:
     """(N+1, J, 3): each jammer moved by its uncertainty radius towards the reference path ``ref`` (worst case).
 
     The rate (11) a slot of ``ref`` gets is lowest with each jammer at the point of
     its uncertainty disc closest to that slot; a jammer stops 1 m short of the
     path (the far-field model (4) diverges at d -> 0). Exact jammers stay put.
+    With a :class:`JammerPath` (an oracle plan from ``t0_s``), slot n of ``ref``
+    has every jammer at its true position at t0 + n δ.
     """
+    if ctx.jammer_path is not None:
+        return ctx.jammer_path.along(ref.shape[0])
     jam = ctx.jammers_xyh
     n1 = ref.shape[0]
     out = np.broadcast_to(jam[None], (n1, jam.shape[0], 3)).copy()

@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from companion.planning.context import context_for
+from companion.planning.context import context_for, oracle_context
 from companion.planning.pipeline.plan import plan_from_state
 from companion.planning.pipeline.request import InitialPathBuilder, PlanOptions, PlanRequest, PlanTools
 from companion.planning.pipeline.sweep import SWEEP_ABOVE_SLOTS, dwell_slots, plan_in_windows
@@ -41,6 +41,7 @@ def plan_mission(
     compress: bool = True,
     sweep: bool | None = None,
     pool: SolverPool | None = None,
+    oracle: bool = False,
     clock: Callable[[], float] = time.perf_counter,
 ) -> PlanResult:
     """The offline global plan from ``mission.start`` at rest.
@@ -56,7 +57,9 @@ def plan_mission(
     (:func:`~companion.planning.pipeline.sweep.plan_in_windows`); None does so when
     the whole-horizon problem would have more than SWEEP_ABOVE_SLOTS dwell slots (a long dwell) and the initial path
     is the CFC one. ``pool``: the QP backends to plan with (default: a new pool of
-    ``backend``). Infeasibility is reported in the result
+    ``backend``). ``oracle``: plan with the simulator's true jammer trajectories
+    (:func:`~companion.planning.context.oracle_context`; UsageError without a ``sim``
+    block), the whole horizon from t0 (the yardstick of closed-loop flights). Infeasibility is reported in the result
     (``feasible=False``, ``reasons``).
     """
     if initializer == "astar" and builder is None:
@@ -66,7 +69,11 @@ def plan_mission(
     elif initializer != "cfc":
         raise PlanningError(f"initializer '{initializer}' is not a global planner (use cfc or astar)")
     pool = pool or SolverPool(QpBackend.parse(backend))
-    ctx = context_for(mission, jammers, t0_s=t0_s, initializer=initializer)
+    if oracle:
+        ctx = oracle_context(mission, t0_s=t0_s, initializer=initializer)
+        sweep = False  # every plan of the whole horizon starts at t0: the slots' times are the path's
+    else:
+        ctx = context_for(mission, jammers, t0_s=t0_s, initializer=initializer)
     bits = np.array([s.data_bits for s in mission.sensors], dtype=float)
     request = PlanRequest.of(ctx, VehicleState.at_rest(mission.start, t_s=t0_s), bits)
     tools = PlanTools(pool=pool, builder=builder, clock=clock)

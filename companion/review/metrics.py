@@ -11,6 +11,8 @@ Choices the record's contract leaves open (docs/flight-record.md repeats them):
 * ``mission_time_s`` is take-off to the first arrival within ``GOAL_TOLERANCE_M`` (3-D) of the
   goal, as the paper counts it (Algorithm 5 stops at ‖p − p_N‖ ≤ ζ); the landing that follows
   is not part of it. A flight that never reaches the goal reports its flight time instead.
+  ``transit_s`` is the part of it after the vehicle last left the start (within the same
+  tolerance): what a plan from the start at rest (``companion plan``) is compared with.
 * Acceleration and jerk are differentiated from the vehicle's reported velocity resampled on a
   uniform grid (``grid_dt_s``, default 0.1 s or the telemetry period if slower): finer grids make
   jerk mostly telemetry noise.
@@ -406,6 +408,26 @@ def goal_arrival_s(record: FlightRecord, after_s: float) -> float | None:
     return float(tr.t_s[int(np.argmax(near))]) if np.any(near) else None
 
 
+def start_departure_s(record: FlightRecord, after_s: float) -> float | None:
+    """Last time before the goal arrival that the vehicle was within GOAL_TOLERANCE_M (3-D) of the start.
+
+    The transit (leaving the start to reaching the goal) begins when the vehicle,
+    climbed to the start's height, leaves it for good; None without a track or
+    mission, or when the vehicle never came within the tolerance of the start.
+    """
+    tr, m = record.track, record.mission
+    if tr is None or m is None:
+        return None
+    arrival = goal_arrival_s(record, after_s)
+    near = np.linalg.norm(tr.p - np.asarray(m.start, dtype=float)[None, :], axis=1) <= GOAL_TOLERANCE_M
+    near &= tr.t_s >= after_s
+    if arrival is not None:
+        near &= tr.t_s <= arrival
+    if not np.any(near):
+        return None
+    return float(tr.t_s[len(near) - 1 - int(np.argmax(near[::-1]))])
+
+
 def _landed_at_end(record: FlightRecord) -> bool:
     if len(record.landed_state):
         return bool(record.landed_state[-1] == MAV_LANDED_STATE_ON_GROUND) and bool(
@@ -450,6 +472,8 @@ def compute_summary(source: str | Path | FlightRecord, mission: Mission | None =
                          f"{GOAL_TOLERANCE_M:g} m of the goal: mission_time_s is the whole flight time")
     summary["flight_time_s"] = None if window is None else float(window[1] - window[0])
     summary["goal_reached_t_s"] = arrival
+    departure = start_departure_s(record, window[0]) if window is not None and arrival is not None else None
+    summary["transit_s"] = None if departure is None or arrival is None else float(arrival - departure)
 
     got = bits_collected(record.sensors)
     by_index = {s.index: s for s in record.sensors}

@@ -238,10 +238,13 @@ class ReplanLoop:
         return min(DEFAULT_BUDGET_MS, BUDGET_PERIOD_SHARE * period_wall_ms)
 
     def replan_lead_s(self) -> float:
-        """How far ahead (vehicle s) a replan starts: 1.5x the recent worst latency, at least REPLAN_LEAD_S."""
-        recent = self._latency_wall_s[-10:]
-        if not recent:
-            return REPLAN_LEAD_S
+        """How far ahead (vehicle s) a replan starts: 1.5x the recent worst latency, at least REPLAN_LEAD_S.
+
+        Before any replan has come back, the latency is taken to be the replan's budget: at a sped-up
+        clock a fixed lead would be shorter than the first replan (speed-up 10: 61 ms of wall time is
+        0.6 s of vehicle time, against a 0.25 s lead), which would come back late and be discarded.
+        """
+        recent = self._latency_wall_s[-10:] or [self.budget_ms() / 1e3]
         return min(REPLAN_LEAD_MAX_S, max(REPLAN_LEAD_S, 1.5 * max(recent) * self._clock.rate))
 
     def _start(self) -> VehicleState | None:

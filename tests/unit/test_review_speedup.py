@@ -57,7 +57,10 @@ def _truth(mission: Mission, f: ScriptedFlight) -> dict[str, float]:
     p = np.stack([np.interp(pos_t, f.t_s, f.p[:, k]) for k in range(3)], axis=1)
     near = (np.linalg.norm(p - np.asarray(mission.goal), axis=1) <= 5.0) & (pos_t >= takeoff)
     goal = float(pos_t[int(np.argmax(near))])
-    return {"takeoff": takeoff, "touchdown": touchdown, "goal": goal}
+    # Leaving the start: the last position sample within 5 m of it before the goal.
+    at_start = (np.linalg.norm(p - np.asarray(mission.start), axis=1) <= 5.0) & (pos_t >= takeoff) & (pos_t <= goal)
+    depart = float(pos_t[len(at_start) - 1 - int(np.argmax(at_start[::-1]))])
+    return {"takeoff": takeoff, "touchdown": touchdown, "goal": goal, "depart": depart}
 
 
 def _record(tmp: Path, mission: Mission, f: ScriptedFlight, **kwargs: object) -> Path:
@@ -85,6 +88,8 @@ def test_summary_times_are_vehicle_times_at_any_speedup(tmp_path: Path, mission:
     assert s["goal_reached_t_s"] == pytest.approx(truth["goal"], abs=tol_s)
     assert s["mission_time_s"] == pytest.approx(truth["goal"] - truth["takeoff"], abs=tol_s)
     assert s["flight_time_s"] == pytest.approx(truth["touchdown"] - truth["takeoff"], abs=tol_s)
+    assert truth["goal"] - truth["depart"] > 50.0  # the climb at the start is not part of the transit
+    assert s["transit_s"] == pytest.approx(truth["goal"] - truth["depart"], abs=tol_s)
 
 
 def test_clock_ratio_is_the_overall_rate_and_setpoints_keep_their_own_stamps(

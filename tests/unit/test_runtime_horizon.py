@@ -247,3 +247,20 @@ def test_the_status_carries_the_plan_age_and_the_verified_end() -> None:
                         jammers=(), solve_ms=None)
     doc = json.loads(encode_status(none.snapshot({}), vehicle="1", seq=0, sent_s=0.0))
     assert "plan_age_s" not in doc and "verified_until_s" not in doc
+
+
+def test_first_replan_lead_covers_the_budget_at_the_clock_rate() -> None:
+    """Before any replan came back, the lead still covers a replan's budget at a sped-up clock.
+
+    (At speed-up 10 the first replan in the air came back 61 ms of wall time after it was sent, 0.6 s of
+    vehicle time, against a 0.25 s lead: late and discarded.)
+    """
+    from companion.runtime.replan_loop import REPLAN_LEAD_MAX_S, REPLAN_LEAD_S
+
+    h = ReplanHarness()
+    h.clock.rate = 10.0
+    lead = h.loop.replan_lead_s()
+    assert lead >= 1.5 * h.loop.budget_ms() / 1e3 * h.clock.rate - 1e-9
+    assert REPLAN_LEAD_S < lead <= REPLAN_LEAD_MAX_S
+    h.clock.rate = 1.0
+    assert h.loop.replan_lead_s() >= REPLAN_LEAD_S

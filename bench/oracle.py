@@ -1,0 +1,74 @@
+"""The oracle yardstick of closed-loop flights: the plan made with the true jammer trajectories.
+
+``companion plan --oracle`` (:func:`~companion.planning.planner.plan_mission` with ``oracle=True``)
+plans the mission from its start at rest knowing where every jammer will be at every slot. Its
+*transit* (leaving the start to reaching the goal, with the record's 5 m tolerance,
+:func:`plan_transit_s`) is what a flight's ``transit_s`` (docs/flight-record.md) is compared with:
+a closed-loop planner that only sees bearings cannot beat it by more than the tracking's luck.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from bench.seeding import seeded
+from bench.stats import CellStats, MeanStd, mean_std
+from companion.planning.planner import plan_mission
+from companion.planning.types import PlanResult
+from companion.review.metrics import GOAL_TOLERANCE_M
+from uavdc.mission import Mission
+
+__all__ = ["oracle_markdown", "oracle_transits", "plan_transit_s"]
+
+# A CFC flight's transit within this much of the oracle's counts as close to it (the issue's bar).
+ORACLE_BAR = 0.20
+
+
+def plan_transit_s(plan: PlanResult, mission: Mission) -> float | None:
+    """Leaving the start to reaching the goal along the plan (the record's rule: within 5 m, 3-D)."""
+    tr = plan.trajectory
+    near_goal = np.linalg.norm(tr.p - np.asarray(mission.goal, dtype=float)[None, :], axis=1) <= GOAL_TOLERANCE_M
+    if not plan.feasible or not np.any(near_goal):
+        return None
+    arrival = int(np.argmax(near_goal))
+    near_start = np.linalg.norm(tr.p[: arrival + 1] - np.asarray(mission.start, dtype=float)[None, :], axis=1)
+    depart = int(np.flatnonzero(near_start <= GOAL_TOLERANCE_M)[-1]) if np.any(near_start <= GOAL_TOLERANCE_M) else 0
+    return float(tr.t_s[arrival] - tr.t_s[depart])
+
+
+def oracle_transits(base: Mission, seeds: int) -> list[float | None]:
+    """The oracle plan's transit for every benchmark seed of ``base`` (:func:`bench.seeding.seeded`)."""
+    out: list[float | None] = []
+    for seed in range(seeds):
+        mission = seeded(base, seed)
+        out.append(plan_transit_s(plan_mission(mission, oracle=True), mission))
+    return out
+
+
+def _gap(flown: MeanStd | None, oracle: MeanStd | None) -> str:
+    if flown is None or oracle is None or oracle.mean <= 0:
+        return "-"
+    return f"{flown.mean / oracle.mean - 1.0:+.1%}"
+
+
+def oracle_markdown(oracles: Mapping[str, Sequence[float | None]], cells: Mapping[tuple[str, str], CellStats],
+                    planners: Sequence[str]) -> tuple[str, list[dict[str, Any]]]:
+    """The table of flown transit against the oracle plan's, per environment and planner, and its rows."""
+    head = ["mission", "oracle plan transit [s]", *(f"{p} transit [s] (gap)" for p in planners)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    rows: list[dict[str, Any]] = []
+    for mission, values in oracles.items():
+        oracle = mean_std(values)
+        cols = [mission, "-" if oracle is None else f"{oracle.mean:.1f} ± {oracle.std:.1f}"]
+        row: dict[str, Any] = {"mission": mission, "oracle_transit_s": None if oracle is None else oracle.as_dict()}
+        for p in planners:
+            cell = cells.get((mission, p))
+            flown = None if cell is None else cell.metrics.get("transit_s")
+            cols.append("-" if flown is None else f"{flown.mean:.1f} ± {flown.std:.1f} ({_gap(flown, oracle)})")
+            row[p] = None if flown is None else {**flown.as_dict(), "gap": _gap(flown, oracle)}
+        lines.append("| " + " | ".join(cols) + " |")
+        rows.append(row)
+    return "\n".join(lines) + "\n", rows
