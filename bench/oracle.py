@@ -5,6 +5,9 @@ plans the mission from its start at rest knowing where every jammer will be at e
 *transit* (leaving the start to reaching the goal, with the record's 5 m tolerance,
 :func:`plan_transit_s`) is what a flight's ``transit_s`` (docs/flight-record.md) is compared with:
 a closed-loop planner that only sees bearings cannot beat it by more than the tracking's luck.
+The oracle plans within the same flight envelope as the flights (the mission's limits cut to the
+autopilot's defaults, :class:`~companion.runtime.envelope.FlightEnvelope`: PX4's MPC_XY_VEL_MAX of
+12 m/s, 80 % of it planned, against the paper's 25 m/s), else it would be a faster vehicle.
 """
 
 from __future__ import annotations
@@ -19,9 +22,11 @@ from bench.stats import CellStats, MeanStd, mean_std
 from companion.planning.planner import plan_mission
 from companion.planning.types import PlanResult
 from companion.review.metrics import GOAL_TOLERANCE_M
+from companion.runtime.autopilot import Flavour
+from companion.runtime.envelope import FlightEnvelope, autopilot_limits
 from uavdc.mission import Mission
 
-__all__ = ["oracle_markdown", "oracle_transits", "plan_transit_s"]
+__all__ = ["flown_mission", "oracle_markdown", "oracle_transits", "plan_transit_s"]
 
 # A CFC flight's transit within this much of the oracle's counts as close to it (the issue's bar).
 ORACLE_BAR = 0.20
@@ -39,11 +44,16 @@ def plan_transit_s(plan: PlanResult, mission: Mission) -> float | None:
     return float(tr.t_s[arrival] - tr.t_s[depart])
 
 
-def oracle_transits(base: Mission, seeds: int) -> list[float | None]:
+def flown_mission(mission: Mission, flavour: Flavour = Flavour.PX4) -> Mission:
+    """``mission`` with the limits a flight plans with: cut to ``flavour``'s default parameters."""
+    return FlightEnvelope.of(mission, autopilot_limits(flavour, {})).apply(mission)
+
+
+def oracle_transits(base: Mission, seeds: int, flavour: Flavour = Flavour.PX4) -> list[float | None]:
     """The oracle plan's transit for every benchmark seed of ``base`` (:func:`bench.seeding.seeded`)."""
     out: list[float | None] = []
     for seed in range(seeds):
-        mission = seeded(base, seed)
+        mission = flown_mission(seeded(base, seed), flavour)
         out.append(plan_transit_s(plan_mission(mission, oracle=True), mission))
     return out
 

@@ -43,6 +43,7 @@ counterpart of the horizon compression of
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -206,30 +207,87 @@ def hover_height_m(mission: Mission, config: ScaConfig | None) -> float:
     return min(mission.vehicle.h_min_m + margin + HOVER_ABOVE_MIN_M, mission.vehicle.h_max_m)
 
 
-def _hover_point(ctx: PlanContext, top: FloatArray, k: int, rate_top: float, hover_h_m: float) -> FloatArray:
-    """The best hover point of SN k reachable from ``top`` (the polyline's best point) by a clear straight line.
+def _hover_points(ctx: PlanContext, top: FloatArray, k: int, rate_top: float, hover_h_m: float) -> list[FloatArray]:
+    """Where SN k's dwell may hover: ``top`` (the polyline's best point) and the better points near it.
 
-    Candidates: ``top`` itself, ``top`` lowered to the hover height, and the
-    point over the SN at the hover height and at ``top``'s height (the corridor
-    is cut at the flight height; the rate (11) is highest over the SN and lower
-    down). The hover height is ``hover_h_m`` (:func:`hover_height_m`; never above ``top``).
+    Candidates besides ``top``: over the SN at ``top``'s height, and both lowered
+    to the hover height ``hover_h_m`` (:func:`hover_height_m`; never above ``top``)
+    — the corridor is cut at the flight height, and the rate (11) is highest over
+    the SN and lower down. A candidate counts if its rate is higher than at
+    ``top`` and the straight line from ``top`` to it clears the obstacles.
     """
     mission = ctx.mission
     h_hover = min(hover_h_m, float(top[2]))
     sn = ctx.channel.sensor_pos[k]
-    cands = np.array(
-        [
-            [top[0], top[1], h_hover],
-            [sn[0], sn[1], h_hover],
-            [sn[0], sn[1], top[2]],
-        ]
-    )
+    cands = np.array([[sn[0], sn[1], top[2]], [top[0], top[1], h_hover], [sn[0], sn[1], h_hover]])
     rates = ctx.channel.effective_rate_bps(cands, k, per_slot_jammers(ctx, cands))
-    best, best_rate = top, rate_top
+    out = [np.asarray(top, dtype=float)]
     for c, r in zip(cands, rates, strict=True):
-        if r > best_rate * (1.0 + 1e-6) and segments_clear(np.vstack([top, c]), mission):
-            best, best_rate = c, float(r)
-    return np.asarray(best, dtype=float)
+        if r > rate_top * (1.0 + 1e-6) and segments_clear(np.vstack([top, c]), mission):
+            out.append(np.asarray(c, dtype=float))
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class _Span:
+    """SN k's dwell span of the initial path: the polyline, its arc lengths, the speeds in and out."""
+
+    seg: FloatArray
+    cum: FloatArray
+    k: int
+    bits: float
+    v_in: float
+    v_out: float
+    slot_s: float
+
+
+def _dwell_at(ctx: PlanContext, span: _Span, b: int, hover_at: FloatArray) -> tuple[FloatArray, BoolArray] | None:
+    """The dwell that hovers at ``hover_at`` (reached from the polyline's point ``b``): points and data slots.
+
+    Along the polyline to point b at full speed, straight on to the hover point's
+    xy, changing height on the way where the lines are clear (else once over it);
+    the hover for what the motion does not collect of ``bits`` · DWELL_MARGIN; the
+    same way back, climbing while under way, and on along the polyline. None when
+    the hover point does not reach r_th.
+    """
+    mission = ctx.mission
+    veh = mission.vehicle
+    _, v_z, _, a_z = polytope_limits(mission)
+    rate_at = ctx.channel.effective_rate_bps
+    seg, cum, slot = span.seg, span.cum, span.slot_s
+    s_b, top = float(cum[b]), seg[b]
+    v_max, a_max = veh.v_max_mps, veh.a_max_mps2
+    over = np.array([hover_at[0], hover_at[1], top[2]])
+    to_top = _along(cum, seg, _leg(s_b, slot, v_max, a_max, span.v_in, 0.0))
+    to_over = leg_positions(top, over, slot, v_max, a_max)
+    back = leg_positions(over, top, slot, v_max, a_max)
+    from_top = _along(cum, seg, s_b + _leg(float(cum[-1]) - s_b, slot, v_max, a_max, 0.0, span.v_out))
+    if to_top.shape[0] == 0 and back.shape[0] == 0:
+        to_top = top[None, :]
+    down = leg_positions(over, hover_at, slot, DESCENT_FRACTION * v_z, DESCENT_FRACTION * a_z)[:, 2]
+    up = leg_positions(hover_at, over, slot, DESCENT_FRACTION * v_z, DESCENT_FRACTION * a_z)[:, 2]
+    horiz_in = np.vstack([to_top, to_over]) if to_over.shape[0] else to_top
+    approach = _meet(horiz_in, down, top, hover_at)
+    if not segments_clear(np.vstack([seg[:1], approach]), mission):
+        # Change height only once over the hover point (its vertical line is clear: _hover_points).
+        approach = np.vstack([horiz_in, np.column_stack([np.repeat(hover_at[None, :2], down.size, axis=0), down])])
+    horiz_out = np.vstack([back, from_top]) if back.shape[0] else from_top
+    # Leaving mirrors arriving: the climb starts at once and the horizontal motion with it.
+    depart = _meet(horiz_out[::-1], up[::-1], top, hover_at)[::-1]
+    if not segments_clear(np.vstack([hover_at[None, :], depart]), mission):
+        depart = np.vstack([np.column_stack([np.repeat(hover_at[None, :2], up.size, axis=0), up]), horiz_out])
+    moving = np.vstack([approach, depart])
+    got = float(np.sum(rate_at(moving, span.k, per_slot_jammers(ctx, moving)))) * slot
+    r_hover = float(rate_at(hover_at[None, :], span.k, per_slot_jammers(ctx, hover_at[None, :]))[0])
+    if r_hover <= 0.0:
+        return None
+    n_hover = max(math.ceil((span.bits * DWELL_MARGIN - got) / (r_hover * slot)), 0)
+    pts = np.vstack([approach, np.repeat(hover_at[None, :], n_hover, axis=0), depart])
+    # The data slots: everything off the polyline's best point's approach and exit (lower, or nearer the SN).
+    off = (np.abs(pts[:, 2] - top[2]) > 0.1) | (np.linalg.norm(pts[:, :2] - top[None, :2], axis=1) > 0.1)
+    collects = off.copy()
+    collects[approach.shape[0] : approach.shape[0] + n_hover] = True
+    return pts, collects
 
 
 def _meet(horiz: FloatArray, vert: FloatArray, top: FloatArray, hover_at: FloatArray) -> FloatArray:
@@ -257,59 +315,66 @@ def _sized_dwell(
 ) -> tuple[FloatArray, NDArray[np.bool_]] | None:
     """The dwell of SN k along the polyline ``seg`` sized by the exact rate: its points after seg[0], and which collect.
 
-    Approach the polyline's best point at full speed and go on to the best hover
-    point near it (:func:`_hover_point`: lower, over the SN), descending on the
-    way where the straight lines clear the obstacles (else after stopping); hover
-    for what is still missing of ``bits_k`` · DWELL_MARGIN; leave the same way
-    back, climbing while under way, and exit along the polyline at full speed.
-    None when the best point does not reach r_th.
+    The shortest of: flying the polyline through without a stop (when that
+    collects ``bits_k`` · DWELL_MARGIN), crossing it at the one speed that does
+    (:func:`_slow_crossing`), or a hover at each point of
+    :func:`_hover_points` (:func:`_dwell_at`: a lower hover collects faster but
+    costs the descent and the climb, at the autopilot's vertical limits). None
+    when the polyline's best point does not reach r_th.
     """
     mission = ctx.mission
-    veh = mission.vehicle
-    _, v_z, _, a_z = polytope_limits(mission)
+    v_h, _, a_h, _ = polytope_limits(mission)
     rate_at = ctx.channel.effective_rate_bps
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(seg, axis=0), axis=1))])
     rate = rate_at(seg, k, per_slot_jammers(ctx, seg))
     b = int(np.argmax(rate))
     if rate[b] <= 0.0:
         return None
-    s_b = float(cum[b])
-    top = seg[b]
-    hover_at = _hover_point(ctx, top, k, float(rate[b]), hover_h_m)
     v_in, v_out = speeds
-    # Horizontal: along the polyline to ``top``, then straight to the hover point's xy (and back).
-    v_max, a_max = veh.v_max_mps, veh.a_max_mps2
-    over = np.array([hover_at[0], hover_at[1], top[2]])
-    to_top = _along(cum, seg, _leg(s_b, slot, v_max, a_max, v_in, 0.0))
-    to_over = leg_positions(top, over, slot, v_max, a_max)
-    back = leg_positions(over, top, slot, v_max, a_max)
-    from_top = _along(cum, seg, s_b + _leg(float(cum[-1]) - s_b, slot, v_max, a_max, 0.0, v_out))
-    if to_top.shape[0] == 0 and back.shape[0] == 0:
-        to_top = top[None, :]
-    down = leg_positions(over, hover_at, slot, DESCENT_FRACTION * v_z, DESCENT_FRACTION * a_z)[:, 2]
-    up = leg_positions(hover_at, over, slot, DESCENT_FRACTION * v_z, DESCENT_FRACTION * a_z)[:, 2]
-    horiz_in = np.vstack([to_top, to_over]) if to_over.shape[0] else to_top
-    approach = _meet(horiz_in, down, top, hover_at)
-    if not segments_clear(np.vstack([seg[:1], approach]), mission):
-        # Descend only once over the hover point (its vertical line is clear: _hover_point).
-        approach = np.vstack([horiz_in, np.column_stack([np.repeat(hover_at[None, :2], down.size, axis=0), down])])
-    horiz_out = np.vstack([back, from_top]) if back.shape[0] else from_top
-    # Leaving mirrors arriving: the climb starts at once and the horizontal motion with it.
-    depart = _meet(horiz_out[::-1], up[::-1], top, hover_at)[::-1]
-    if not segments_clear(np.vstack([hover_at[None, :], depart]), mission):
-        depart = np.vstack([np.column_stack([np.repeat(hover_at[None, :2], up.size, axis=0), up]), horiz_out])
-    moving = np.vstack([approach, depart])
-    got = float(np.sum(rate_at(moving, k, per_slot_jammers(ctx, moving)))) * slot
-    r_hover = float(rate_at(hover_at[None, :], k, per_slot_jammers(ctx, hover_at[None, :]))[0])
-    if r_hover <= 0.0:
+    # Enough data in passing: fly the polyline through at the polytope's speed (a head may be pinned
+    # anywhere on it), no stop, no descent.
+    v_pass, a_pass = PIN_LIMIT_FRACTION * v_h, PIN_LIMIT_FRACTION * a_h
+    through = _along(cum, seg, _leg(float(cum[-1]), slot, v_pass, a_pass, min(v_in, v_pass), min(v_out, v_pass)))
+    if through.shape[0]:
+        r_through = rate_at(through, k, per_slot_jammers(ctx, through))
+        if float(np.sum(r_through)) * slot >= bits_k * DWELL_MARGIN:
+            return through, r_through > 0.0
+    span = _Span(seg, cum, k, bits_k, v_in, v_out, slot)
+    dwells = [d for h in _hover_points(ctx, seg[b], k, float(rate[b]), hover_h_m) if (d := _dwell_at(ctx, span, b, h))]
+    if dwells:
+        shortest = min(d[0].shape[0] for d in dwells)
+        if (slow := _slow_crossing(ctx, span, through.shape[0], shortest)) is not None:
+            dwells.append(slow)
+    return min(dwells, key=lambda d: d[0].shape[0]) if dwells else None
+
+
+def _slow_crossing(ctx: PlanContext, span: _Span, fewest: int, most: int) -> tuple[FloatArray, BoolArray] | None:
+    """The polyline crossed at one constant speed, the fastest that collects ``bits`` · DWELL_MARGIN.
+
+    Algorithm 2's dwell, but sized by the exact rate (11) instead of r_th: the
+    fewest slots n in (``fewest``, ``most``) whose evenly spaced points collect
+    the data (bisection; the data collected grows with n). None when even
+    ``most`` - 1 slots do not.
+    """
+    rate_at = ctx.channel.effective_rate_bps
+    length = float(span.cum[-1])
+
+    def crossing(n: int) -> tuple[FloatArray, FloatArray]:
+        pts = _along(span.cum, span.seg, np.linspace(0.0, length, n + 1)[1:])
+        return pts, rate_at(pts, span.k, per_slot_jammers(ctx, pts))
+
+    need = span.bits * DWELL_MARGIN
+    lo, hi = max(fewest, 1), most - 1
+    if hi <= lo or float(np.sum(crossing(hi)[1])) * span.slot_s < need:
         return None
-    n_hover = max(math.ceil((bits_k * DWELL_MARGIN - got) / (r_hover * slot)), 0)
-    pts = np.vstack([approach, np.repeat(hover_at[None, :], n_hover, axis=0), depart])
-    # The data slots: everything off the polyline's best point's approach and exit (lower, or nearer the SN).
-    off = (np.abs(pts[:, 2] - top[2]) > 0.1) | (np.linalg.norm(pts[:, :2] - top[None, :2], axis=1) > 0.1)
-    collects = off.copy()
-    collects[approach.shape[0] : approach.shape[0] + n_hover] = True
-    return pts, collects
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if float(np.sum(crossing(mid)[1])) * span.slot_s >= need:
+            hi = mid
+        else:
+            lo = mid
+    pts, rate = crossing(hi)
+    return pts, rate > 0.0
 
 
 def dwell_request(ctx: PlanContext, bits: FloatArray, hover_h_m: float) -> FloatArray | None:
