@@ -1,4 +1,6 @@
-"""The oracle yardstick of closed-loop flights: the plan made with the true jammer trajectories.
+"""The oracle yardstick of closed-loop flights: ``python -m bench.oracle`` prints where the time goes.
+
+The plan made with the true jammer trajectories is the yardstick.
 
 ``companion plan --oracle`` (:func:`~companion.planning.planner.plan_mission` with ``oracle=True``)
 plans the mission from its start at rest knowing where every jammer will be at every slot. Its
@@ -12,6 +14,7 @@ autopilot's defaults, :class:`~companion.runtime.envelope.FlightEnvelope`: PX4's
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -19,14 +22,16 @@ import numpy as np
 
 from bench.seeding import seeded
 from bench.stats import CellStats, MeanStd, mean_std
+from companion.motion import mission_jammers_at
 from companion.planning.planner import plan_mission
-from companion.planning.types import PlanResult
+from companion.planning.replanner import Replanner
+from companion.planning.types import JammerEstimate, PlanResult, VehicleState
 from companion.review.metrics import GOAL_TOLERANCE_M
 from companion.runtime.autopilot import Flavour
 from companion.runtime.envelope import FlightEnvelope, autopilot_limits
 from uavdc.mission import Mission
 
-__all__ = ["flown_mission", "oracle_markdown", "oracle_transits", "plan_transit_s"]
+__all__ = ["flown_mission", "oracle_markdown", "oracle_transits", "plan_transit_s", "stages"]
 
 # A CFC flight's transit within this much of the oracle's counts as close to it (the issue's bar).
 ORACLE_BAR = 0.20
@@ -82,3 +87,42 @@ def oracle_markdown(oracles: Mapping[str, Sequence[float | None]], cells: Mappin
         lines.append("| " + " | ".join(cols) + " |")
         rows.append(row)
     return "\n".join(lines) + "\n", rows
+
+
+def stages(mission: Mission) -> dict[str, float | None]:
+    """Transit of the oracle plan, the whole-horizon plan (jammers at t = 0) and the first in-flight plan.
+
+    The first in-flight plan is the replanner's cold plan from the start at rest (a bounded head
+    and the guide; the jammers exact at their t = 0 positions), as the companion makes it on the
+    ground before take-off.
+    """
+    flown = flown_mission(mission)
+    bits = np.array([s.data_bits for s in flown.sensors], dtype=float)
+    jams = [JammerEstimate(index=i, position=np.array(p, dtype=float), height_m=flown.jammers[i].height_m, radius_m=0.0)
+            for i, p in enumerate(mission_jammers_at(flown, 0.0)) if p is not None]
+    first = Replanner(flown).replan(VehicleState.at_rest(flown.start), jams, bits, budget_ms=math.inf)
+    return {
+        "oracle": plan_transit_s(plan_mission(flown, oracle=True), flown),
+        "whole_horizon": plan_transit_s(plan_mission(flown, sweep=False), flown),
+        "first_in_flight": plan_transit_s(first, flown),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from pathlib import Path
+
+    from bench.claims import ENVIRONMENTS
+    from uavdc.mission import load_mission
+
+    root = Path(__file__).resolve().parent.parent
+    print("| mission | oracle plan | whole-horizon plan, jammers at t = 0 | first in-flight plan |")
+    print("|---|---|---|---|")
+    for name in ENVIRONMENTS.values():
+        st = stages(load_mission(root / "missions" / f"{name}.json"))
+        cols = ["-" if v is None else f"{v:.0f} s" for v in st.values()]
+        print(f"| {name} | " + " | ".join(cols) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
