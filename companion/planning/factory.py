@@ -33,6 +33,13 @@ class ReplannerLike(Protocol):
         self, state: VehicleState, jammers: list[JammerEstimate], bits_remaining: ArrayLike, *, budget_ms: float = ...
     ) -> PlanResult: ...
 
+    def plan_ahead(
+        self, state: VehicleState, jammers: list[JammerEstimate], bits_remaining: ArrayLike, *, budget_ms: float = ...
+    ) -> PlanResult:
+        """The first plan of a flight, from the hover ``state``; see
+        :meth:`~companion.planning.replanner.Replanner.plan_ahead`."""
+        ...
+
 
 def make_replanner(mission: Mission, planner: str | None = None) -> ReplannerLike:
     """The replanner for ``planner`` (default: the mission's ``planner.initializer``)."""

@@ -30,6 +30,17 @@ replan's solve). Each :meth:`Replanner.replan`:
    (nothing for the caller to keep flying) the budget does not stop the replan
    before an iterate has passed the check.
 
+The first plan of a flight is :meth:`Replanner.plan_ahead`: the vehicle
+hovers where the climb ended and nothing is being flown that a late plan would
+have to join, so it is the offline plan of
+:func:`~companion.planning.planner.plan_mission` (the whole horizon compressed
+towards minimum time and polished, or the sweep of windows for a long dwell)
+within a budget longer than a replan's. The replans start warm from it, and their bounded heads
+keep its timing. A first plan made as a bounded head on the guide instead has
+the guide's timing (the initial path's, its dwells sized by the rate), which
+the later heads keep too (``python -m bench.oracle``: 79 s against 64 s of
+transit on paper-static-jamming).
+
 It never raises on infeasibility: the result has ``feasible=False`` and reasons.
 Near the goal it returns a short trajectory that ends at rest at the goal.
 """
@@ -50,6 +61,7 @@ from companion.planning.corridor import KeptCorridors
 from companion.planning.pipeline.horizon import MIN_SLOTS
 from companion.planning.pipeline.plan import plan_from_state
 from companion.planning.pipeline.request import InitialPathBuilder, PlanOptions, PlanRequest, PlanTools
+from companion.planning.pipeline.sweep import SWEEP_ABOVE_SLOTS, dwell_slots, plan_in_windows
 from companion.planning.qp.pool import SolverPool
 from companion.planning.qp.protocol import QpBackend
 from companion.planning.reasons import PlannerFailed
@@ -72,7 +84,6 @@ HORIZON_SLOTS = 40
 WARM_OFF_PLAN_S = 4.0
 KEPT_PLANS = 4  # feasible plans kept for warm starts (a request may start before the newest)
 HEIGHT_MARGIN_M = 1.0  # the SCA's margin inside the height bounds (ScaConfig.height_margin_m)
-AT_REST_MPS = 0.2
 
 
 class Replanner:
@@ -144,6 +155,47 @@ class Replanner:
             if warm is not None:
                 return warm
         return None
+
+    def plan_ahead(
+        self, state: VehicleState, jammers: list[JammerEstimate], bits_remaining: ArrayLike, *,
+        budget_ms: float = math.inf,
+    ) -> PlanResult:
+        """The plan of the whole mission from ``state`` (at rest: a hover), kept like a replan.
+
+        The offline plan (:func:`~companion.planning.planner.plan_mission`'s options with the
+        replanner's height margin): attempts iterated to the tolerance, the horizon compressed
+        towards minimum time and polished; a long dwell (more than SWEEP_ABOVE_SLOTS dwell
+        slots) as a sweep of bounded windows. ``budget_ms`` stops it with its best verified
+        plan (compression and polish are anytime). When it finds none, the result is the
+        receding-horizon replan (a bounded head on the guide), which waits for a verified
+        plan whatever the budget when nothing has been planned yet. The replans that follow
+        start warm from it and keep its timing. Never raises on infeasibility.
+        """
+        t0 = self.clock()
+        bits = np.maximum(np.asarray(bits_remaining, dtype=float).reshape(-1), 0.0)
+        ctx = context_for(self.mission, jammers, channel=self.channel, initializer=self.initializer)
+        request = PlanRequest.of(ctx, state, bits)
+        deadline = Deadline.after_ms(self.clock, budget_ms, start_s=t0)
+        options = PlanOptions(config=self.config, reference_fallback=False, deadline=deadline)
+        trace: list[str] = ["ahead"]
+        try:
+            if self.tools.builder is None and dwell_slots(request) > SWEEP_ABOVE_SLOTS:
+                trace.append("sweep")
+                result = plan_in_windows(request, options, tools=self.tools)[0]
+            else:
+                result = plan_from_state(request, options, tools=self.tools, trace=trace)
+        except (PlanningError, ValueError, ArithmeticError) as exc:
+            trace.append("raised")
+            result = self._failed(state, PlannerFailed("plan ahead", str(exc)), t0)
+        if not result.feasible:
+            trace.append("bounded")
+            result = self.replan(state, jammers, bits, budget_ms=max(deadline.remaining_ms(), 0.0))
+            trace.extend(self.last_trace)
+        else:
+            self.replans += 1
+            self.last = result
+        self.last_trace = tuple(trace)
+        return result
 
     def replan(
         self,

@@ -115,14 +115,17 @@ def _init_worker(mission_json: str) -> None:
 
 def _replan_in_worker(
     state: VehicleState, jammers: list[JammerEstimate], bits_remaining: np.ndarray, remember: bool = True,
-    budget_ms: float = DEFAULT_BUDGET_MS,
+    budget_ms: float = DEFAULT_BUDGET_MS, ahead: bool = False,
 ) -> tuple[PlanResult | None, str | None, float]:
     t0 = time.perf_counter()
     # A plan that will not be flown (the warm-up) must not become the next replan's warm start:
     # shifted by the time it was never flown, it falls short and is padded into a long hover.
     kept = getattr(_replanner, "last", None)
     try:
-        result = _replanner.replan(state, jammers, bits_remaining, budget_ms=budget_ms)
+        if ahead:
+            result = _replanner.plan_ahead(state, jammers, bits_remaining, budget_ms=budget_ms)
+        else:
+            result = _replanner.replan(state, jammers, bits_remaining, budget_ms=budget_ms)
         if not remember and hasattr(_replanner, "last"):
             _replanner.last = kept
     except Exception as exc:  # the worker must answer, whatever the planner did; the reason goes to the log
@@ -623,7 +626,20 @@ class PlannerWorker:
         starts waits for it (its hang limits count from then).
         ``remember`` False: the result is not the next replan's warm start (a plan that is not flown).
         """
-        args = (state, jammers, np.asarray(bits_remaining, float), remember, budget_ms)
+        return await self._request((state, jammers, np.asarray(bits_remaining, float), remember, budget_ms), timeout_s)
+
+    async def plan_ahead(
+        self, state: VehicleState, jammers: list[JammerEstimate], bits_remaining: np.ndarray, *,
+        timeout_s: float | None = None, budget_ms: float = DEFAULT_BUDGET_MS,
+    ) -> ReplanOutcome | ReplanFailure:
+        """The plan of the whole mission from the hover ``state``, compressed towards minimum time within
+        ``budget_ms`` (:meth:`~companion.planning.replanner.Replanner.plan_ahead`): the first plan of a
+        flight, for a vehicle at rest, which holds where it is meanwhile.
+        """
+        args = (state, jammers, np.asarray(bits_remaining, float), True, budget_ms, True)
+        return await self._request(args, timeout_s)
+
+    async def _request(self, args: tuple[Any, ...], timeout_s: float | None) -> ReplanOutcome | ReplanFailure:
         if self._threads is not None:
             return await self._replan_in_thread(args, timeout_s)
         if self._loop is None:

@@ -20,6 +20,11 @@ Algorithm 5 (docs/paper-corrections.md, Algorithm 5): while ‖p − goal‖ > �
   the exact check verified): if it does not end at rest inside that part it is flown as a
   :class:`~companion.runtime.sources.StopSource` that brakes to rest along the planned path
   before the verified part ends, so without a new plan the vehicle holds at a verified state.
+* **First plan.** The vehicle hovers where the climb ended and nothing is flown yet, so the
+  first plan is the whole mission
+  (:meth:`~companion.runtime.planner_worker.PlannerWorker.plan_ahead`, compressed towards
+  minimum time) within a budget of its own, longer than a replan's (:meth:`ReplanLoop.first_budget_ms`), started
+  twice that ahead; the replans start warm from it and keep its timing.
 * **Plan age.** The loop knows when it last adopted a plan; no adopted replan for
   :attr:`ReplanLoop.stall_after_s` while replanning is allowed is an event, and so is the
   first adoption after it.
@@ -86,6 +91,13 @@ STALL_AFTER_S = 3.0
 # trusted (the vehicle clock resynchronises on a jump of 5 s x the speed-up).
 MEASURED_AGE_MAX_S = 5.0
 WATCH_PERIOD_S = 0.1  # vehicle s between checks of the plan's age and of its verified horizon
+# The first plan (the whole mission, without a replan's budget) has AHEAD_BUDGET_MS of wall time, no more than
+# AHEAD_LEAD_MAX_S / AHEAD_LEAD_FACTOR of vehicle time at a sped-up clock; it starts AHEAD_LEAD_FACTOR times its
+# budget ahead, from a state this slow (the hover after the climb).
+AHEAD_BUDGET_MS = 1000.0
+AHEAD_LEAD_FACTOR = 2.0
+AHEAD_LEAD_MAX_S = 3.0
+AHEAD_AT_REST_MPS = 0.5
 # A plan's last state counts as at rest below these (m/s, m/s²): its spline then ends in a verified hold.
 AT_REST = (1e-3, 1e-3)
 
@@ -136,6 +148,7 @@ class ReplanLoop:
         self._log = planner_log
         self._now = asyncio.Event()
         self._latency_wall_s: list[float] = []
+        self._ahead_asked = False  # the first plan was asked for without a budget
         veh = mission.vehicle
         self.limits = BlendLimits.of(veh.a_max_mps2, mission.planner.slot_s, veh.safe_distance_m)
         self.stall_after_s = max(STALL_AFTER_S, 3.0 / mission.planner.replan_hz)
@@ -247,13 +260,34 @@ class ReplanLoop:
         recent = self._latency_wall_s[-10:] or [self.budget_ms() / 1e3]
         return min(REPLAN_LEAD_MAX_S, max(REPLAN_LEAD_S, 1.5 * max(recent) * self._clock.rate))
 
-    def _start(self) -> VehicleState | None:
-        """The reference's state a lead ahead, or the measured position when the vehicle diverged from it."""
+    def first_budget_ms(self) -> float:
+        """The first plan's time budget (wall ms): AHEAD_BUDGET_MS, and at the clock's rate no more than
+        AHEAD_LEAD_MAX_S of vehicle time over AHEAD_LEAD_FACTOR."""
+        return min(AHEAD_BUDGET_MS, 1e3 * AHEAD_LEAD_MAX_S / (AHEAD_LEAD_FACTOR * self._clock.rate))
+
+    def first_lead_s(self) -> float:
+        """How far ahead (vehicle s) the first plan starts: AHEAD_LEAD_FACTOR times its budget at the clock's
+        rate, at least :meth:`replan_lead_s`."""
+        return max(self.replan_lead_s(), AHEAD_LEAD_FACTOR * self.first_budget_ms() / 1e3 * self._clock.rate)
+
+    def _holding(self) -> bool:
+        """The command now (else the measured state) is at rest: below AHEAD_AT_REST_MPS."""
+        src, now = self._streamer.source, self._clock.now()
+        if src is not None:
+            v = np.asarray(reference_at(src, now).at(now)[1], dtype=float)
+        else:
+            meas = self._view.measured_state()
+            if meas is None:
+                return False
+            v = np.asarray(meas.v, dtype=float)
+        return float(np.linalg.norm(v)) <= AHEAD_AT_REST_MPS
+
+    def _start(self, lead: float) -> VehicleState | None:
+        """The reference's state ``lead`` ahead, or the measured position when the vehicle diverged from it."""
         measured = self._measured()
         if measured is None:
             return None
         meas, age = measured
-        lead = self.replan_lead_s()
         now = self._clock.now()
         t = now + lead
         src = self._streamer.source
@@ -293,7 +327,13 @@ class ReplanLoop:
 
     async def replan_once(self) -> bool:
         """One receding-horizon step; True when a new valid trajectory was adopted."""
-        start = self._start()
+        # The first plan, from the hover the climb ended in: the whole mission (see the module docstring).
+        ahead = self.flown is None and not self._ahead_asked and self._holding()
+        lead = self.first_lead_s() if ahead else self.replan_lead_s()
+        if self.flown is not None:
+            # Never from before the flown plan's start (the first plan starts ahead): no warm start there.
+            lead = max(lead, self.flown.start_s - self._clock.now())
+        start = self._start(lead)
         if start is None:
             return False
         jammers = self._jammers.planner_estimates(start.t_s)
@@ -301,8 +341,13 @@ class ReplanLoop:
         loop = asyncio.get_running_loop()
         t_sent = loop.time()
         requested = self._sensors.planner_bits()
-        outcome = await self._worker.replan(start, jammers, requested, budget_ms=self.budget_ms())
-        self._latency_wall_s = [*self._latency_wall_s[-19:], loop.time() - t_sent]
+        if ahead:
+            self._ahead_asked = True
+            outcome = await self._worker.plan_ahead(start, jammers, requested, budget_ms=self.first_budget_ms())
+        else:
+            outcome = await self._worker.replan(start, jammers, requested, budget_ms=self.budget_ms())
+            # Only the replans' latency sets the lead (the first plan's would set it for ten replans).
+            self._latency_wall_s = [*self._latency_wall_s[-19:], loop.time() - t_sent]
         self.replans += 1
         if isinstance(outcome, ReplanFailure):
             self.replans_failed += 1

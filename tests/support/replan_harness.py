@@ -63,9 +63,15 @@ class FakeWorker:
     plans: list[Callable[[VehicleState], PlanResult]] = field(default_factory=list)
     starts: list[VehicleState] = field(default_factory=list)
 
+    ahead: list[VehicleState] = field(default_factory=list)  # the starts asked of plan_ahead
+
     async def replan(self, state: VehicleState, jammers: Any, bits: Any, **_: Any) -> ReplanOutcome:
         self.starts.append(state)
         return ReplanOutcome(self.plans.pop(0)(state), 1.0)
+
+    async def plan_ahead(self, state: VehicleState, jammers: Any, bits: Any, **kwargs: Any) -> ReplanOutcome:
+        self.ahead.append(state)
+        return await self.replan(state, jammers, bits, **kwargs)
 
 
 def jerk_plan(start: VehicleState, jerks: ArrayLike, slot_s: float = 1.0) -> Trajectory:

@@ -304,6 +304,11 @@ class DwaPlanner:
 
     # ------------------------------------------------------------------ replan
 
+    def plan_ahead(self, state: VehicleState, jammers: list[JammerEstimate], bits_remaining: ArrayLike, *,
+                   budget_ms: float = math.inf) -> PlanResult:
+        """A DWA step from the hover ``state``: the window has no horizon to plan ahead."""
+        return self.replan(state, jammers, bits_remaining, budget_ms=budget_ms)
+
     def replan(self, state: VehicleState, jammers: list[JammerEstimate], bits_remaining: ArrayLike, *,
                budget_ms: float = math.inf) -> PlanResult:
         """One DWA step from ``state``; never raises on infeasibility (``feasible=False`` and reasons).

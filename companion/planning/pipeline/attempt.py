@@ -55,6 +55,8 @@ BoolArray = NDArray[np.bool_]
 # A bounded head's tail is given hovers when head and tail would collect less than this much more
 # than the data asked (the SCA's data rows ask for 3 % more; the exact check for the data itself).
 REPAIR_MARGIN = 0.05
+# Below this speed a state of a plan counts as a hover (a dwell the plan stops for).
+HOVER_MPS = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +101,12 @@ class AttemptResult:
     result: PlanResult | None = None
     outcome: ScaOutcome | None = None  # Algorithm 4's run
     window: int | None = None  # the flight checks' last slot (a bounded head's pin)
+
+
+def _hovers(tr: Trajectory) -> bool:
+    """Some state of ``tr`` before its last MIN_SLOTS is at rest (below HOVER_MPS): it stops on the way."""
+    inner = tr.v[1 : max(tr.v.shape[0] - MIN_SLOTS, 1)]
+    return bool(inner.size) and bool(np.any(np.linalg.norm(inner, axis=1) < HOVER_MPS))
 
 
 def _bounded(run: PlanRun, n_slots: int) -> bool:
@@ -175,8 +183,13 @@ def reference_for(run: PlanRun, attempt: Attempt, memory: Memory) -> Reference:
     if attempt.kind is AttemptKind.WARM:
         assert warm is not None
         p_init = warm.p.copy()
-        if not np.any(bits > 0) and (n_init := initial_horizon(run.initial_path(), run.state, run.mission)) < n_slots:
-            # All data collected: no reason to keep a dwell's horizon; fly to the goal.
+        if (
+            not np.any(bits > 0)
+            and _hovers(warm)
+            and (n_init := initial_horizon(run.initial_path(), run.state, run.mission)) < n_slots
+        ):
+            # All data collected: no reason to keep a dwell's horizon; fly to the goal. (Only a plan
+            # that still hovers is worth the initial path, Algorithms 2-3, which costs more than the SCA.)
             if _bounded(run, n_init):
                 guide, kappa = stretch(run.initial_path(), n_init)
                 return _guided(run, guide, kappa)

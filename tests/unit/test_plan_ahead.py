@@ -1,0 +1,132 @@
+"""The first plan of a flight: the whole mission from the hover the climb ends in (``Replanner.plan_ahead``),
+which the replans then start warm from; and the replan loop that asks for it (fake clock, scripted planner)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import companion.planning.pipeline.run as run_module
+from bench.oracle import flown_mission, plan_transit_s
+from companion.motion import mission_jammers_at
+from companion.planning.replanner import Replanner
+from companion.planning.types import InitialPath, JammerEstimate, VehicleState
+from companion.runtime.replan_loop import AHEAD_LEAD_FACTOR
+from tests.support.replan_harness import ReplanHarness, jerk_plan, plan_result, spline_source
+from uavdc.mission import Mission, load_mission
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _mission(name: str) -> Mission:
+    return flown_mission(load_mission(ROOT / "missions" / f"{name}.json"))
+
+
+def _jammers(m: Mission, t_s: float) -> list[JammerEstimate]:
+    return [JammerEstimate(index=i, position=np.array(p, dtype=float), height_m=m.jammers[i].height_m, radius_m=0.0)
+            for i, p in enumerate(mission_jammers_at(m, t_s)) if p is not None]
+
+
+def _bits(m: Mission) -> np.ndarray:
+    return np.array([s.data_bits for s in m.sensors], dtype=float)
+
+
+def test_the_plan_ahead_is_faster_than_a_first_bounded_replan_and_the_replans_keep_its_timing() -> None:
+    m = _mission("paper-static-jamming")
+    hover = VehicleState.at_rest(m.start, t_s=20.0)
+    bounded = Replanner(m).replan(hover, _jammers(m, 20.0), _bits(m), budget_ms=math.inf)
+    planner = Replanner(m)
+    ahead = planner.plan_ahead(hover, _jammers(m, 20.0), _bits(m))
+    assert ahead.feasible and bounded.feasible, (ahead.reasons, bounded.reasons)
+    assert planner.last_trace[:2] == ("ahead", "cold") and "compress" in planner.last_trace
+    t_ahead, t_bounded = plan_transit_s(ahead, m), plan_transit_s(bounded, m)
+    assert t_ahead is not None and t_bounded is not None
+    assert t_ahead <= 0.9 * t_bounded  # the whole horizon compressed, not the guide's timing
+    assert planner.last is ahead  # kept like a replan: the next one starts from it
+    # Flown perfectly, a replan every second starts warm from it and ends when it does.
+    plan = ahead
+    for t in (21.0, 22.0, 23.0):
+        tr = plan.trajectory
+        i = round((t - float(tr.t_s[0])) / tr.slot_s)
+        plan = planner.replan(VehicleState(t_s=t, p=tr.p[i], v=tr.v[i], a=tr.a[i]), _jammers(m, t), _bits(m),
+                              budget_ms=250.0)
+        assert plan.feasible and planner.last_trace[0] == "warm", planner.last_trace
+    assert abs(float(plan.trajectory.t_s[-1]) - float(ahead.trajectory.t_s[-1])) <= 3 * m.planner.slot_s
+
+
+def test_a_plan_ahead_that_finds_nothing_says_why_and_keeps_nothing() -> None:
+    m = _mission("paper-static-jamming")
+    sn = np.asarray(m.sensors[0].position[:2], dtype=float)
+    # A jammer estimated right over the only SN: nothing collects there, whole horizon or bounded head.
+    jammers = [JammerEstimate(index=0, position=sn, height_m=m.jammers[0].height_m, radius_m=30.0)]
+    planner = Replanner(m)
+    res = planner.plan_ahead(VehicleState.at_rest(m.start), jammers, _bits(m), budget_ms=1000.0)
+    assert not res.feasible and any("jammer j1" in r for r in res.reasons)
+    assert "bounded" in planner.last_trace  # the receding horizon was tried too, once
+    assert planner.last is None
+
+
+def test_a_warm_replan_after_the_data_does_not_rebuild_the_initial_path_for_a_plan_that_never_stops(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    m = _mission("paper-no-jamming")
+    planner = Replanner(m)
+    none = np.zeros(len(m.sensors))
+    ahead = planner.plan_ahead(VehicleState.at_rest(m.start, t_s=20.0), [], none)
+    assert ahead.feasible
+    assert float(np.min(np.linalg.norm(ahead.trajectory.v[1:-3], axis=1))) > 0.5  # it never hovers
+    built: list[InitialPath] = []
+    real = run_module.build_initial_path
+
+    def counting(*args: object, **kwargs: object) -> InitialPath:
+        built.append(real(*args, **kwargs))  # type: ignore[arg-type]
+        return built[-1]
+
+    monkeypatch.setattr(run_module, "build_initial_path", counting)
+    tr = ahead.trajectory
+    res = planner.replan(VehicleState(t_s=21.0, p=tr.p[1], v=tr.v[1], a=tr.a[1]), [], none, budget_ms=250.0)
+    assert res.feasible and planner.last_trace[0] == "warm"
+    assert built == []  # Algorithms 2-3 cost more than the SCA iteration: only a plan that hovers needs them
+
+
+# -- the replan loop ---------------------------------------------------------------------------------------------
+
+
+def _hovering(h: ReplanHarness) -> None:
+    here = VehicleState(t_s=h.clock.t, p=np.array([0.0, 0.0, 30.0]), v=np.zeros(3), a=np.zeros(3))
+    h.measured = here
+    h.streamer.set_source(spline_source(jerk_plan(here, np.zeros((30, 3)))))
+
+
+async def test_the_first_plan_from_the_hover_is_asked_ahead_with_its_own_budget_and_lead() -> None:
+    h = ReplanHarness(t0_s=10.0)
+    _hovering(h)
+    cruise = np.zeros((20, 3))
+    cruise[0, 0] = 1.0
+    h.worker.plans.append(lambda st: plan_result(jerk_plan(st, cruise)))
+    assert await h.loop.replan_once()
+    assert len(h.worker.ahead) == 1
+    lead = h.worker.ahead[0].t_s - 10.0
+    assert math.isclose(lead, AHEAD_LEAD_FACTOR * h.loop.first_budget_ms() / 1e3, rel_tol=1e-9)
+    assert lead > h.loop.replan_lead_s()
+    # The next replan, one second on, is a replan, and it does not start before the first plan does.
+    h.clock.t = 11.0
+    h.worker.plans.append(lambda st: plan_result(jerk_plan(st, np.zeros((20, 3)))))
+    await h.loop.replan_once()
+    assert len(h.worker.ahead) == 1 and len(h.worker.starts) == 2
+    assert h.worker.starts[1].t_s >= h.worker.ahead[0].t_s - 1e-9
+
+
+async def test_a_first_plan_while_moving_is_an_ordinary_replan() -> None:
+    h = ReplanHarness(t0_s=10.0)
+    start = VehicleState(t_s=10.0, p=np.array([0.0, 0.0, 30.0]), v=np.array([8.0, 0.0, 0.0]), a=np.zeros(3))
+    h.measured = start
+    h.streamer.set_source(spline_source(jerk_plan(start, np.zeros((30, 3)))))
+    h.worker.plans.append(lambda st: plan_result(jerk_plan(st, np.zeros((20, 3)))))
+    lead = h.loop.replan_lead_s()
+    assert await h.loop.replan_once()
+    assert h.worker.ahead == []
+    assert math.isclose(h.worker.starts[0].t_s - 10.0, lead, rel_tol=1e-9)
