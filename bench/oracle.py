@@ -29,6 +29,7 @@ from companion.planning.types import JammerEstimate, PlanResult, VehicleState
 from companion.review.metrics import GOAL_TOLERANCE_M
 from companion.runtime.autopilot import Flavour
 from companion.runtime.envelope import FlightEnvelope, autopilot_limits
+from companion.runtime.replan_loop import AHEAD_BUDGET_MS
 from uavdc.mission import Mission
 
 __all__ = ["flown_mission", "oracle_markdown", "oracle_transits", "plan_transit_s", "stages"]
@@ -90,21 +91,26 @@ def oracle_markdown(oracles: Mapping[str, Sequence[float | None]], cells: Mappin
 
 
 def stages(mission: Mission) -> dict[str, float | None]:
-    """Transit of the oracle plan, the whole-horizon plan (jammers at t = 0) and the first in-flight plan.
+    """Transit of the oracle plan, the whole-horizon plan (jammers at t = 0) and the two first in-flight plans.
 
-    The first in-flight plan is the replanner's cold plan from the start at rest (a bounded head
-    and the guide; the jammers exact at their t = 0 positions), as the companion makes it on the
-    ground before take-off.
+    The first in-flight plan is what the companion plans from the hover after the climb
+    (:meth:`~companion.planning.replanner.Replanner.plan_ahead`: the whole mission, compressed, within
+    its first-plan budget); the bounded one is a receding-horizon replan from there (a 40-slot head
+    pinned to the guide), the first plan before the plan ahead existed. Jammers exact at their t = 0
+    positions.
     """
     flown = flown_mission(mission)
     bits = np.array([s.data_bits for s in flown.sensors], dtype=float)
     jams = [JammerEstimate(index=i, position=np.array(p, dtype=float), height_m=flown.jammers[i].height_m, radius_m=0.0)
             for i, p in enumerate(mission_jammers_at(flown, 0.0)) if p is not None]
-    first = Replanner(flown).replan(VehicleState.at_rest(flown.start), jams, bits, budget_ms=math.inf)
+    hover = VehicleState.at_rest(flown.start)
+    ahead = Replanner(flown).plan_ahead(hover, jams, bits, budget_ms=AHEAD_BUDGET_MS)
+    bounded = Replanner(flown).replan(hover, jams, bits, budget_ms=math.inf)
     return {
         "oracle": plan_transit_s(plan_mission(flown, oracle=True), flown),
         "whole_horizon": plan_transit_s(plan_mission(flown, sweep=False), flown),
-        "first_in_flight": plan_transit_s(first, flown),
+        "first_in_flight": plan_transit_s(ahead, flown),
+        "bounded_first": plan_transit_s(bounded, flown),
     }
 
 
@@ -115,8 +121,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from uavdc.mission import load_mission
 
     root = Path(__file__).resolve().parent.parent
-    print("| mission | oracle plan | whole-horizon plan, jammers at t = 0 | first in-flight plan |")
-    print("|---|---|---|---|")
+    print("| mission | oracle plan | whole-horizon plan, jammers at t = 0 | first in-flight plan (plan ahead) "
+          "| a bounded first plan (40-slot head + guide) |")
+    print("|---|---|---|---|---|")
     for name in ENVIRONMENTS.values():
         st = stages(load_mission(root / "missions" / f"{name}.json"))
         cols = ["-" if v is None else f"{v:.0f} s" for v in st.values()]

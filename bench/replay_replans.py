@@ -38,6 +38,7 @@ import numpy as np
 from companion.planning.bspline import UniformBSpline
 from companion.planning.replanner import HORIZON_SLOTS, Replanner
 from companion.planning.types import JammerEstimate, PlanResult, VehicleState
+from companion.runtime.replan_loop import AHEAD_BUDGET_MS
 from uavdc.mission import Mission, load_mission
 
 # The runtime takes an SN back only after this many replans in a row found a corridor for it.
@@ -56,6 +57,7 @@ class LoggedReplan:
     bits_remaining: np.ndarray
     unservable_ids: frozenset[str]  # SNs this replan reported without a corridor
     logged_ms: float
+    ahead: bool = False  # the flight's first plan, the whole mission from the hover (``kind`` "ahead")
 
 
 def read_log(path: Path, mission: Mission) -> list[LoggedReplan]:
@@ -90,6 +92,7 @@ def read_log(path: Path, mission: Mission) -> list[LoggedReplan]:
                 bits_remaining=np.asarray(doc["bits_remaining"], dtype=float),
                 unservable_ids=frozenset(c["sensor_id"] for c in doc.get("corridors", []) if "unservable" in c),
                 logged_ms=float(doc.get("solve_ms", float("nan"))),
+                ahead=doc.get("kind") == "ahead",
             )
         )
     return out
@@ -189,9 +192,12 @@ def replay(
                 bits[k] = 0.0
         warm_offered = rp.warm_start(state) is not None
         t0, c0 = time.perf_counter(), time.process_time()
-        res = rp.replan(state, rec.jammers, bits) if budget_ms is None else rp.replan(
-            state, rec.jammers, bits, budget_ms=budget_ms
-        )
+        if rec.ahead:
+            res = rp.plan_ahead(state, rec.jammers, bits, budget_ms=AHEAD_BUDGET_MS)
+        elif budget_ms is None:
+            res = rp.replan(state, rec.jammers, bits)
+        else:
+            res = rp.replan(state, rec.jammers, bits, budget_ms=budget_ms)
         ms = (time.perf_counter() - t0) * 1e3
         cpu_ms = (time.process_time() - c0) * 1e3
         if res.feasible:

@@ -166,9 +166,10 @@ class Replanner:
         replanner's height margin): attempts iterated to the tolerance, the horizon compressed
         towards minimum time and polished; a long dwell (more than SWEEP_ABOVE_SLOTS dwell
         slots) as a sweep of bounded windows. ``budget_ms`` stops it with its best verified
-        plan (compression and polish are anytime). When it finds none, the result is the
-        receding-horizon replan (a bounded head on the guide), which waits for a verified
-        plan whatever the budget when nothing has been planned yet. The replans that follow
+        plan (compression and polish are anytime). When it finds none, or the budget stopped
+        it, the receding-horizon replan (a bounded head on the guide, which waits for a
+        verified plan whatever the budget when nothing has been planned yet) is made too, and
+        the result is the one that reaches the goal first. The replans that follow
         start warm from it and keep its timing. Never raises on infeasibility.
         """
         t0 = self.clock()
@@ -187,15 +188,26 @@ class Replanner:
         except (PlanningError, ValueError, ArithmeticError) as exc:
             trace.append("raised")
             result = self._failed(state, PlannerFailed("plan ahead", str(exc)), t0)
-        if not result.feasible:
+        if not result.feasible or result.stats.status == "budget":
+            # No plan, or one the budget stopped before its horizon was compressed: the receding
+            # horizon's plan (a bounded head on the guide, which waits for a verified plan when
+            # nothing is planned yet) may be the faster mission.
             trace.append("bounded")
-            result = self.replan(state, jammers, bits, budget_ms=max(deadline.remaining_ms(), 0.0))
+            bounded = self.replan(state, jammers, bits, budget_ms=max(deadline.remaining_ms(), 0.0))
             trace.extend(self.last_trace)
+            if result.feasible and (not bounded.feasible or _ends_s(result) < _ends_s(bounded)):
+                self.last = result
+            else:
+                result = bounded
         else:
             self.replans += 1
             self.last = result
         self.last_trace = tuple(trace)
         return result
+
+    def forget_newest(self) -> None:
+        """Drop the newest kept plan: the caller did not fly it (it came back too late to join the command)."""
+        self._kept = self._kept[:-1]
 
     def replan(
         self,
@@ -280,6 +292,10 @@ class Replanner:
             ),
             verified_until_s=float(state.t_s),
         )
+
+
+def _ends_s(plan: PlanResult) -> float:
+    return float(plan.trajectory.t_s[-1])
 
 
 def _shifted(tr: Trajectory, state: VehicleState, off_plan_m: float) -> Trajectory | None:

@@ -30,7 +30,8 @@ Choices the record's contract leaves open (docs/flight-record.md repeats them):
   stream longer than ``SETPOINT_GAP_S`` (no setpoint was in force there: PX4 leaves OFFBOARD
   below 2 Hz).
 * Replan latency is the planner log's ``solve_ms`` of every replan after the first plan (the
-  first is a cold plan of the whole mission, made before the clock of the flight matters).
+  first is the whole mission, planned from the hover after the climb with a budget of its own:
+  ``kind`` "ahead").
 """
 
 from __future__ import annotations
@@ -335,8 +336,14 @@ def tracking_error(setpoints: Setpoints | None, positions: LocalPositions | None
 
 
 def replan_latency_ms(planner: Sequence[Mapping[str, Any]]) -> dict[str, float] | None:
-    """p50/p95/max of ``solve_ms`` over the replans after the first plan; None with no such replan."""
-    ordered = sorted(planner, key=lambda r: float(r["t_s"]))[1:]
+    """p50/p95/max of ``solve_ms`` over the replans after the first plan; None with no such replan.
+
+    The first plan is the line of ``kind`` "ahead" when the log has one, else the earliest.
+    """
+    if any(r.get("kind") == "ahead" for r in planner):
+        ordered = [r for r in planner if r.get("kind") != "ahead"]
+    else:
+        ordered = sorted(planner, key=lambda r: float(r["t_s"]))[1:]
     ms = [float(r["solve_ms"]) for r in ordered if isinstance(r.get("solve_ms"), int | float)]
     return percentile_stats(ms, (50, 95))
 

@@ -28,15 +28,18 @@ class PlannerLog:
 
     def record(self, start: VehicleState, res: PlanResult | None, jammers: list[JammerEstimate],
                outcome: ReplanOutcome | ReplanFailure, *, tracked: tuple[float, dict[int, list[float]]],
-               bits_remaining: np.ndarray, bits_requested: np.ndarray, adopted: bool = False) -> None:
+               bits_remaining: np.ndarray, bits_requested: np.ndarray, adopted: bool = False,
+               ahead: bool = False) -> None:
         """One replan from ``start``: its result (None when the worker failed), the jammers it was given,
-        the tracker's estimates when it was made (``tracked``), the data missing / asked for, and whether the
-        setpoint stream took it over (``adopted``: false for a failed, infeasible or discarded plan)."""
+        the tracker's estimates when it was made (``tracked``), the data missing / asked for, whether the
+        setpoint stream took it over (``adopted``: false for a failed, infeasible or discarded plan) and
+        whether it was the flight's first plan, the whole mission from the hover (``ahead``)."""
         if self._stream is None:
             return
         tracked_t, tracked_pos = tracked
         doc: dict[str, Any] = {
             "t_s": round(start.t_s, 3),
+            "kind": "ahead" if ahead else "replan",
             "solve_ms": round(res.stats.ms if res else outcome.wall_ms, 3),
             "adopted": adopted,
             "iterations": res.stats.iterations if res else 0,

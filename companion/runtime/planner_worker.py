@@ -115,9 +115,11 @@ def _init_worker(mission_json: str) -> None:
 
 def _replan_in_worker(
     state: VehicleState, jammers: list[JammerEstimate], bits_remaining: np.ndarray, remember: bool = True,
-    budget_ms: float = DEFAULT_BUDGET_MS, ahead: bool = False,
+    budget_ms: float = DEFAULT_BUDGET_MS, ahead: bool = False, forget_newest: bool = False,
 ) -> tuple[PlanResult | None, str | None, float]:
     t0 = time.perf_counter()
+    if forget_newest and hasattr(_replanner, "forget_newest"):
+        _replanner.forget_newest()  # the caller did not fly it: it must not be the next warm start
     # A plan that will not be flown (the warm-up) must not become the next replan's warm start:
     # shifted by the time it was never flown, it falls short and is padded into a long hover.
     kept = getattr(_replanner, "last", None)
@@ -615,6 +617,7 @@ class PlannerWorker:
         timeout_s: float | None = None,
         remember: bool = True,
         budget_ms: float = DEFAULT_BUDGET_MS,
+        forget_newest: bool = False,
     ) -> ReplanOutcome | ReplanFailure:
         """One replan; ``timeout_s`` None waits as long as it takes (the caller judges lateness).
 
@@ -625,18 +628,22 @@ class PlannerWorker:
         :class:`ReplanFailure` with its :class:`WorkerFault`; a request made while a worker
         starts waits for it (its hang limits count from then).
         ``remember`` False: the result is not the next replan's warm start (a plan that is not flown).
+        ``forget_newest``: the plan the last request returned was not flown after all (it came back too
+        late to join the command); the planner drops it before this replan.
         """
-        return await self._request((state, jammers, np.asarray(bits_remaining, float), remember, budget_ms), timeout_s)
+        args = (state, jammers, np.asarray(bits_remaining, float), remember, budget_ms, False, forget_newest)
+        return await self._request(args, timeout_s)
 
     async def plan_ahead(
         self, state: VehicleState, jammers: list[JammerEstimate], bits_remaining: np.ndarray, *,
-        timeout_s: float | None = None, budget_ms: float = DEFAULT_BUDGET_MS,
+        timeout_s: float | None = None, budget_ms: float = DEFAULT_BUDGET_MS, forget_newest: bool = False,
     ) -> ReplanOutcome | ReplanFailure:
         """The plan of the whole mission from the hover ``state``, compressed towards minimum time within
         ``budget_ms`` (:meth:`~companion.planning.replanner.Replanner.plan_ahead`): the first plan of a
-        flight, for a vehicle at rest, which holds where it is meanwhile.
+        flight, for a vehicle at rest, which holds where it is meanwhile. ``forget_newest`` as for
+        :meth:`replan`.
         """
-        args = (state, jammers, np.asarray(bits_remaining, float), True, budget_ms, True)
+        args = (state, jammers, np.asarray(bits_remaining, float), True, budget_ms, True, forget_newest)
         return await self._request(args, timeout_s)
 
     async def _request(self, args: tuple[Any, ...], timeout_s: float | None) -> ReplanOutcome | ReplanFailure:

@@ -97,7 +97,8 @@ WATCH_PERIOD_S = 0.1  # vehicle s between checks of the plan's age and of its ve
 AHEAD_BUDGET_MS = 1000.0
 AHEAD_LEAD_FACTOR = 2.0
 AHEAD_LEAD_MAX_S = 3.0
-AHEAD_AT_REST_MPS = 0.5
+AHEAD_AT_REST_MPS = 1.0  # as the climb counts as done (Sequencer._climbed)
+AHEAD_TRIES = 2  # a first plan that came back too late to join the hold is asked for once more
 # A plan's last state counts as at rest below these (m/s, m/s²): its spline then ends in a verified hold.
 AT_REST = (1e-3, 1e-3)
 
@@ -148,7 +149,8 @@ class ReplanLoop:
         self._log = planner_log
         self._now = asyncio.Event()
         self._latency_wall_s: list[float] = []
-        self._ahead_asked = False  # the first plan was asked for without a budget
+        self._ahead_asked = 0  # times the first plan was asked for (again when the first was not flown)
+        self._unflown = False  # the last feasible plan was not adopted: the planner must not warm-start from it
         veh = mission.vehicle
         self.limits = BlendLimits.of(veh.a_max_mps2, mission.planner.slot_s, veh.safe_distance_m)
         self.stall_after_s = max(STALL_AFTER_S, 3.0 / mission.planner.replan_hz)
@@ -328,7 +330,7 @@ class ReplanLoop:
     async def replan_once(self) -> bool:
         """One receding-horizon step; True when a new valid trajectory was adopted."""
         # The first plan, from the hover the climb ended in: the whole mission (see the module docstring).
-        ahead = self.flown is None and not self._ahead_asked and self._holding()
+        ahead = self.flown is None and self._ahead_asked < AHEAD_TRIES and self._holding()
         lead = self.first_lead_s() if ahead else self.replan_lead_s()
         if self.flown is not None:
             # Never from before the flown plan's start (the first plan starts ahead): no warm start there.
@@ -341,11 +343,14 @@ class ReplanLoop:
         loop = asyncio.get_running_loop()
         t_sent = loop.time()
         requested = self._sensors.planner_bits()
+        forget, self._unflown = self._unflown, False
         if ahead:
-            self._ahead_asked = True
-            outcome = await self._worker.plan_ahead(start, jammers, requested, budget_ms=self.first_budget_ms())
+            self._ahead_asked += 1
+            outcome = await self._worker.plan_ahead(start, jammers, requested, budget_ms=self.first_budget_ms(),
+                                                    forget_newest=forget)
         else:
-            outcome = await self._worker.replan(start, jammers, requested, budget_ms=self.budget_ms())
+            outcome = await self._worker.replan(start, jammers, requested, budget_ms=self.budget_ms(),
+                                                forget_newest=forget)
             # Only the replans' latency sets the lead (the first plan's would set it for ten replans).
             self._latency_wall_s = [*self._latency_wall_s[-19:], loop.time() - t_sent]
         self.replans += 1
@@ -353,7 +358,7 @@ class ReplanLoop:
             self.replans_failed += 1
             self._events.emit("replan", f"failed: {outcome.reason}; keeping the last trajectory")
             self._log.record(start, None, jammers, outcome, tracked=tracked,
-                             bits_remaining=self._sensors.bits_remaining(), bits_requested=requested)
+                             bits_remaining=self._sensors.bits_remaining(), bits_requested=requested, ahead=ahead)
             return False
         res = outcome.result
         self.solve_ms.append(res.stats.ms)
@@ -366,8 +371,9 @@ class ReplanLoop:
                               + "; keeping the last trajectory")
         else:
             adopted = self._adopt(res, start)
+            self._unflown = not adopted
         self._log.record(start, res, jammers, outcome, tracked=tracked, bits_remaining=self._sensors.bits_remaining(),
-                         bits_requested=requested, adopted=adopted)
+                         bits_requested=requested, adopted=adopted, ahead=ahead)
         return adopted
 
     def _adopt(self, res: PlanResult, start: VehicleState) -> bool:

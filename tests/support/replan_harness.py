@@ -64,9 +64,11 @@ class FakeWorker:
     starts: list[VehicleState] = field(default_factory=list)
 
     ahead: list[VehicleState] = field(default_factory=list)  # the starts asked of plan_ahead
+    forgets: list[bool] = field(default_factory=list)  # forget_newest of every request
 
-    async def replan(self, state: VehicleState, jammers: Any, bits: Any, **_: Any) -> ReplanOutcome:
+    async def replan(self, state: VehicleState, jammers: Any, bits: Any, **kwargs: Any) -> ReplanOutcome:
         self.starts.append(state)
+        self.forgets.append(bool(kwargs.get("forget_newest", False)))
         return ReplanOutcome(self.plans.pop(0)(state), 1.0)
 
     async def plan_ahead(self, state: VehicleState, jammers: Any, bits: Any, **kwargs: Any) -> ReplanOutcome:

@@ -13,7 +13,7 @@ import companion.planning.pipeline.run as run_module
 from bench.oracle import flown_mission, plan_transit_s
 from companion.motion import mission_jammers_at
 from companion.planning.replanner import Replanner
-from companion.planning.types import InitialPath, JammerEstimate, VehicleState
+from companion.planning.types import InitialPath, JammerEstimate, PlanResult, VehicleState
 from companion.runtime.replan_loop import AHEAD_LEAD_FACTOR
 from tests.support.replan_harness import ReplanHarness, jerk_plan, plan_result, spline_source
 from uavdc.mission import Mission, load_mission
@@ -130,3 +130,37 @@ async def test_a_first_plan_while_moving_is_an_ordinary_replan() -> None:
     assert await h.loop.replan_once()
     assert h.worker.ahead == []
     assert math.isclose(h.worker.starts[0].t_s - 10.0, lead, rel_tol=1e-9)
+
+
+async def test_a_first_plan_too_late_to_join_the_hold_is_forgotten_and_asked_for_again() -> None:
+    h = ReplanHarness(t0_s=10.0)
+    _hovering(h)
+    brisk = np.zeros((20, 3))
+    brisk[0, 0] = 4.0  # 2 m/s² after the first slot: no blend from the hold within the margins
+
+    def late(st: VehicleState) -> PlanResult:
+        h.clock.t = st.t_s + 1.0  # came back a second after its start
+        return plan_result(jerk_plan(st, brisk))
+
+    h.worker.plans.append(late)
+    assert not await h.loop.replan_once()
+    assert any(t.endswith("discarded") for t in h.events())
+    # The planner is told to drop it (never a warm start), and the first plan is asked for again.
+    h.worker.plans.append(lambda st: plan_result(jerk_plan(st, np.zeros((20, 3)))))
+    assert await h.loop.replan_once()
+    assert h.worker.forgets == [False, True] and len(h.worker.ahead) == 2
+    h.worker.plans.append(lambda st: plan_result(jerk_plan(st, np.zeros((20, 3)))))
+    await h.loop.replan_once()
+    assert h.worker.forgets[-1] is False and len(h.worker.ahead) == 2  # adopted: nothing to forget
+
+
+def test_forget_newest_drops_the_plan_that_was_not_flown() -> None:
+    m = _mission("paper-no-jamming")
+    planner = Replanner(m)
+    none = np.zeros(len(m.sensors))
+    ahead = planner.plan_ahead(VehicleState.at_rest(m.start, t_s=20.0), [], none)
+    tr = ahead.trajectory
+    nxt = planner.replan(VehicleState(t_s=21.0, p=tr.p[1], v=tr.v[1], a=tr.a[1]), [], none, budget_ms=250.0)
+    assert nxt.feasible and planner.last is nxt
+    planner.forget_newest()
+    assert planner.last is ahead

@@ -135,3 +135,18 @@ def test_best_rate_is_at_least_the_rate_anywhere_flyable() -> None:
         pts[:, 2] = rng.uniform(m.vehicle.h_min_m, 60.0, size=500)
         jam = np.broadcast_to(ctx.jammers_xyh[None], (500, *ctx.jammers_xyh.shape))
         assert best >= float(np.max(ctx.channel.rate_bps(pts, k, jam))) * (1 - 1e-9)
+
+
+def test_a_short_swept_plan_is_polished_whole_and_a_long_hover_is_not(monkeypatch: pytest.MonkeyPatch) -> None:
+    import companion.planning.pipeline.sweep as sweep
+
+    multi = load_mission(BENCH.parent.parent / "missions" / "multi-sensor.json")
+    polished, sizes = _plan(multi)
+    monkeypatch.setattr(sweep, "SWEEP_POLISH_SLOTS", 0)
+    windows, window_sizes = _plan(multi)
+    assert polished.feasible and windows.feasible
+    assert "windows" in polished.notes[-1]  # swept, then polished whole
+    assert max(window_sizes) <= SWEEP_CAP_SLOTS + 3 and max(sizes) == polished.trajectory.n_slots
+    # Freed from the windows' pins, Algorithm 4 lowers the effort (24) a good deal.
+    assert polished.stats.objective <= 0.9 * windows.stats.objective
+    assert all(s.bits_collected >= s.bits_required for s in polished.sensors)

@@ -192,6 +192,14 @@ def test_replan_latency_leaves_out_the_first_plan() -> None:
     assert replan_latency_ms(rows[1:2]) is None  # the first plan alone: nothing to judge
 
 
+def test_replan_latency_leaves_out_the_plan_ahead_even_when_a_replan_starts_with_it() -> None:
+    # The first plan starts a lead ahead; the next replan may start at the same time (never before it).
+    rows = [{"t_s": 3.0, "kind": "ahead", "solve_ms": 400.0}, {"t_s": 3.0, "kind": "replan", "solve_ms": 9.0},
+            {"t_s": 4.0, "kind": "replan", "solve_ms": 8.0}]
+    st = replan_latency_ms(rows[::-1])  # whatever the order of the lines
+    assert st is not None and st["max"] == 9.0 and st["p50"] == pytest.approx(8.5)
+
+
 def _replans() -> list[dict[str, Any]]:
     return [{"t_s": t, "solve_ms": 5.0, "status": st, "feasible": st == "converged"}
             for t, st in ((10.0, "converged"), (11.0, "converged"), (12.0, "infeasible"), (13.0, "converged"),

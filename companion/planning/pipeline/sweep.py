@@ -16,10 +16,15 @@ made the way the receding horizon flies it (:mod:`~companion.planning.pipeline.g
 3. where the rest begins with the vehicle at rest at one point (a hover), those
    slots are taken as they are: they satisfy the dynamics (12)-(14) with zero
    jerk, and the exact check at the end verifies them with the rest;
-4. the last window reaches the goal at rest with the SCA on its whole horizon.
+4. the last window reaches the goal at rest with the SCA on its whole horizon;
+5. a swept plan of at most SWEEP_POLISH_SLOTS slots, with no more than SWEEP_POLISH_HOVER_SLOTS
+   hover slots taken as they were, is then iterated whole to the tolerance
+   (:func:`~companion.planning.pipeline.finish.polish`), which frees the pins the windows were
+   held to (multi-sensor: the effort falls by a fifth).
 
-So the number of SCA subproblems grows with the manoeuvres and none has more
-than ``cap`` slots, whatever the data volume. The whole trajectory then passes
+So the number of SCA subproblems grows with the manoeuvres and no window has more
+than ``cap`` slots, whatever the data volume (nor has the polish, of a short plan
+only, more than SWEEP_POLISH_SLOTS). The whole trajectory then passes
 the same exact check as any plan (:func:`~companion.planning.check.check_trajectory`:
 the flight from its start, the data of every SN by the exact rate (11), the end).
 What the sweep gives up is the horizon compression of the whole-horizon plan
@@ -34,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.planning.context import per_slot_jammers
+from companion.planning.pipeline.finish import polish
 from companion.planning.pipeline.horizon import MIN_SLOTS
 from companion.planning.pipeline.plan import plan_from_state
 from companion.planning.pipeline.request import PlanOptions, PlanRequest, PlanTools
@@ -44,6 +50,8 @@ from companion.planning.types import PlanResult, SolveStats, SolveStatus, Trajec
 __all__ = [
     "SWEEP_ABOVE_SLOTS",
     "SWEEP_CAP_SLOTS",
+    "SWEEP_POLISH_HOVER_SLOTS",
+    "SWEEP_POLISH_SLOTS",
     "Sweep",
     "dwell_slots",
     "plan_in_windows",
@@ -62,6 +70,11 @@ SWEEP_CAP_SLOTS = 40
 # 54 s and 81 s); the sweep's guide sizes the dwell by the exact rate. Below it, the whole-horizon
 # plan with its horizon compression is the faster mission (paper-static-jamming: 38 s against 49 s).
 SWEEP_ABOVE_SLOTS = 3 * SWEEP_CAP_SLOTS
+# A swept plan of at most this many slots is polished whole at the end (the condensed QP's cost grows
+# with the cube of the slots: multi-sensor's 142 slots take about 0.1 s; the long dwells keep their windows).
+SWEEP_POLISH_SLOTS = 200
+# ... and which took no more hover slots as they were than this (a long hover stays out of the SCA).
+SWEEP_POLISH_HOVER_SLOTS = 20
 # A state is at rest below these (m/s, m/s², m): a hover's slots are copies of one state.
 REST_TOL = 1e-6
 
@@ -192,7 +205,17 @@ def plan_in_windows(
         done.parts.append(slice_trajectory(traj, 0, pin))
         bits = np.maximum(bits - _collected(run, done.parts[-1]), 0.0)
         state, warm = _state_at(traj, pin), slice_trajectory(traj, pin, traj.n_slots)
-    return _result(run, done, failed, t_start), done.sweep()
+    result = _result(run, done, failed, t_start)
+    short = result.trajectory.n_slots <= SWEEP_POLISH_SLOTS and done.hover_slots <= SWEEP_POLISH_HOVER_SLOTS
+    if result.feasible and short and not run.out_of_time():
+        # Short enough to iterate whole, and no long hover that the sweep kept out of the SCA: free the pins
+        # the windows were held to (Algorithm 4 to its tolerance from the swept plan, kept only if it passes
+        # the exact check).
+        polished = polish(run, result)
+        if polished.trajectory is not result.trajectory:
+            done.steps.append("polish")
+            result = replace(polished, notes=result.notes)
+    return result, done.sweep()
 
 
 def _result(run: PlanRun, done: _Progress, failed: PlanResult | None, t_start: float) -> PlanResult:
