@@ -21,7 +21,7 @@ JAMMERS = "\"jammers\": [{\"id\": \"j1\", \"position\": [300.12, 160.46], \"velo
           "[1000.0, 0.0]}\n"
 
 
-def _record(res: object, outcome: object) -> str:
+def _record(res: object, outcome: object, *, ahead: bool = False) -> str:
     buf = io.StringIO()
     start = VehicleState(t_s=12.34567, p=np.array([1.0, 2.0, 30.0]), v=np.zeros(3), a=np.zeros(3))
     jams = [JammerEstimate(index=0, position=np.array([300.123, 160.456]), velocity=np.array([1.23456, -0.5]),
@@ -29,7 +29,7 @@ def _record(res: object, outcome: object) -> str:
             JammerEstimate(index=1, position=np.array([100.0, 50.0]), height_m=30.0, radius_m=3.0)]
     PlannerLog(MISSION, buf).record(start, res, jams, outcome,  # type: ignore[arg-type]
                                     tracked=(12.1, {0: [300.0, 160.0]}), bits_remaining=np.array([1000.0, 0.0]),
-                                    bits_requested=np.array([1000.0, 0.0]))
+                                    bits_requested=np.array([1000.0, 0.0]), ahead=ahead)
     return buf.getvalue()
 
 
@@ -42,7 +42,7 @@ def test_a_solved_replan_record() -> None:
                           feasible=True, reasons=(), corridors=(corr, Unservable(1, "sn2", "jammer too close")),
                           trajectory=traj)
     assert _record(res, ReplanOutcome(res, 10.0)) == (  # type: ignore[arg-type]
-        "{\"t_s\": 12.346, \"solve_ms\": 12.346, \"adopted\": false, "
+        "{\"t_s\": 12.346, \"kind\": \"replan\", \"solve_ms\": 12.346, \"adopted\": false, "
         "\"iterations\": 4, \"status\": \"solved\", \"objective\": 1.5, "
         "\"initializer\": \"cfc\", \"feasible\": true, \"reasons\": [], \"corridors\": [{\"sensor_id\": \"sn1\", "
         "\"height_m\": 30.0, \"polygon\": [[240.0, 50.0], [260.0, 50.12], [260.0, 70.0], [240.0, 70.0]]}, "
@@ -52,10 +52,15 @@ def test_a_solved_replan_record() -> None:
 
 def test_a_failed_replan_record() -> None:
     assert _record(None, ReplanFailure("planner process died", 3.25)) == (
-        "{\"t_s\": 12.346, \"solve_ms\": 3.25, \"adopted\": false, "
+        "{\"t_s\": 12.346, \"kind\": \"replan\", \"solve_ms\": 3.25, \"adopted\": false, "
         "\"iterations\": 0, \"status\": \"failed\", \"objective\": null, "
         "\"initializer\": \"cfc\", \"feasible\": false, \"reasons\": [\"planner process died\"], \"corridors\": [], "
         "\"path\": [], " + JAMMERS)
+
+
+def test_the_first_plan_of_a_flight_is_marked_ahead() -> None:
+    line = _record(None, ReplanFailure("planner process died", 3.25), ahead=True)
+    assert line.startswith("{\"t_s\": 12.346, \"kind\": \"ahead\", ")
 
 
 def test_without_a_record_directory_nothing_is_written() -> None:
