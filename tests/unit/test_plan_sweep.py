@@ -148,5 +148,5 @@ def test_a_short_swept_plan_is_polished_whole_and_a_long_hover_is_not(monkeypatc
     assert "windows" in polished.notes[-1]  # swept, then polished whole
     assert max(window_sizes) <= SWEEP_CAP_SLOTS + 3 and max(sizes) == polished.trajectory.n_slots
     # Freed from the windows' pins, Algorithm 4 lowers the effort (24) a good deal.
-    assert polished.stats.objective <= 0.9 * windows.stats.objective
+    assert polished.stats.objective <= 0.9 * windows.stats.objective  # 8 iterations: about -17 %
     assert all(s.bits_collected >= s.bits_required for s in polished.sensors)

@@ -145,7 +145,7 @@ def compress(run: PlanRun, result: PlanResult) -> PlanResult:
     return replace(best, stats=replace(best.stats, ms=run.elapsed_ms(), iterations=total))
 
 
-def polish(run: PlanRun, result: PlanResult) -> PlanResult:
+def polish(run: PlanRun, result: PlanResult, *, max_iters: int | None = None) -> PlanResult:
     """Algorithm 4 to its tolerance from a feasible plan; kept only if it passes the exact check too.
 
     It starts with the smallest proximal weight (``prox_min``): the reference is
@@ -153,7 +153,8 @@ def polish(run: PlanRun, result: PlanResult) -> PlanResult:
     still grows wherever the exact rate falls short of the model. (From the cold
     plan's weight the iterates crept: on the shipped missions the objective still
     fell by 0.3-1 % per iteration after 20, and ended 10-17 % above its value at
-    convergence; from ``prox_min`` they converge in 2-19 iterations.)
+    convergence; from ``prox_min`` they converge in 2-19 iterations.) ``max_iters``: at most
+    that many iterations (default: the plan's).
     """
     mission, ctx = run.mission, run.ctx
     tr = result.trajectory
@@ -165,7 +166,8 @@ def polish(run: PlanRun, result: PlanResult) -> PlanResult:
     best = result
     iterations = result.stats.iterations
     try:
-        out = run_sca(problem, tr.p, kappa, run.solver(problem), max_iters=run.max_iters, tol=mission.planner.sca_tol)
+        iters = run.max_iters if max_iters is None else max_iters
+        out = run_sca(problem, tr.p, kappa, run.solver(problem), max_iters=iters, tol=mission.planner.sca_tol)
     except SolverFailed:
         out = None
     if out is not None:

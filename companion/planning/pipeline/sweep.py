@@ -18,9 +18,9 @@ made the way the receding horizon flies it (:mod:`~companion.planning.pipeline.g
    jerk, and the exact check at the end verifies them with the rest;
 4. the last window reaches the goal at rest with the SCA on its whole horizon;
 5. a swept plan of at most SWEEP_POLISH_SLOTS slots, with no more than SWEEP_POLISH_HOVER_SLOTS
-   hover slots taken as they were, is then iterated whole to the tolerance
+   hover slots taken as they were, is then iterated whole for SWEEP_POLISH_ITERS iterations
    (:func:`~companion.planning.pipeline.finish.polish`), which frees the pins the windows were
-   held to (multi-sensor: the effort falls by a fifth).
+   held to (multi-sensor: the effort falls by 17 %).
 
 So the number of SCA subproblems grows with the manoeuvres and no window has more
 than ``cap`` slots, whatever the data volume (nor has the polish, of a short plan
@@ -51,6 +51,7 @@ __all__ = [
     "SWEEP_ABOVE_SLOTS",
     "SWEEP_CAP_SLOTS",
     "SWEEP_POLISH_HOVER_SLOTS",
+    "SWEEP_POLISH_ITERS",
     "SWEEP_POLISH_SLOTS",
     "Sweep",
     "dwell_slots",
@@ -75,6 +76,9 @@ SWEEP_ABOVE_SLOTS = 3 * SWEEP_CAP_SLOTS
 SWEEP_POLISH_SLOTS = 200
 # ... and which took no more hover slots as they were than this (a long hover stays out of the SCA).
 SWEEP_POLISH_HOVER_SLOTS = 20
+# ... in at most this many SCA iterations (multi-sensor: 8 take its effort from 39 % to 20 % above the
+# CVXPY-polished reference in about 65 ms; 20 to 11.5 % in about 150 ms, beyond the cold-plan budget).
+SWEEP_POLISH_ITERS = 8
 # A state is at rest below these (m/s, m/s², m): a hover's slots are copies of one state.
 REST_TOL = 1e-6
 
@@ -211,7 +215,7 @@ def plan_in_windows(
         # Short enough to iterate whole, and no long hover that the sweep kept out of the SCA: free the pins
         # the windows were held to (Algorithm 4 to its tolerance from the swept plan, kept only if it passes
         # the exact check).
-        polished = polish(run, result)
+        polished = polish(run, result, max_iters=SWEEP_POLISH_ITERS)
         if polished.trajectory is not result.trajectory:
             done.steps.append("polish")
             result = replace(polished, notes=result.notes)
