@@ -20,7 +20,7 @@ import numpy as np
 from companion.planning.context import context_for, oracle_context
 from companion.planning.pipeline.plan import plan_from_state
 from companion.planning.pipeline.request import InitialPathBuilder, PlanOptions, PlanRequest, PlanTools
-from companion.planning.pipeline.sweep import SWEEP_ABOVE_SLOTS, dwell_slots, plan_in_windows
+from companion.planning.pipeline.sweep import plan_in_windows, sweeps
 from companion.planning.qp.pool import SolverPool
 from companion.planning.qp.protocol import QpBackend
 from companion.planning.types import JammerEstimate, PlanResult, VehicleState
@@ -78,7 +78,7 @@ def plan_mission(
     request = PlanRequest.of(ctx, VehicleState.at_rest(mission.start, t_s=t0_s), bits)
     tools = PlanTools(pool=pool, builder=builder, clock=clock)
     if sweep is None:
-        sweep = builder is None and dwell_slots(request) > SWEEP_ABOVE_SLOTS
+        sweep = sweeps(request, tools)
     if sweep:
         return plan_in_windows(request, PlanOptions(), tools=tools)[0]
     return plan_from_state(request, PlanOptions(compress=compress), tools=tools)

@@ -61,7 +61,7 @@ from companion.planning.corridor import KeptCorridors
 from companion.planning.pipeline.horizon import MIN_SLOTS
 from companion.planning.pipeline.plan import plan_from_state
 from companion.planning.pipeline.request import InitialPathBuilder, PlanOptions, PlanRequest, PlanTools
-from companion.planning.pipeline.sweep import SWEEP_ABOVE_SLOTS, dwell_slots, plan_in_windows
+from companion.planning.pipeline.sweep import plan_in_windows, sweeps
 from companion.planning.qp.pool import SolverPool
 from companion.planning.qp.protocol import QpBackend
 from companion.planning.reasons import PlannerFailed
@@ -180,7 +180,7 @@ class Replanner:
         options = PlanOptions(config=self.config, reference_fallback=False, deadline=deadline)
         trace: list[str] = ["ahead"]
         try:
-            if self.tools.builder is None and dwell_slots(request) > SWEEP_ABOVE_SLOTS:
+            if sweeps(request, self.tools):
                 trace.append("sweep")
                 result = plan_in_windows(request, options, tools=self.tools)[0]
             else:

@@ -58,6 +58,7 @@ __all__ = [
     "plan_in_windows",
     "slice_trajectory",
     "still_run",
+    "sweeps",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -152,6 +153,11 @@ class _Progress:
 
     def sweep(self) -> Sweep:
         return Sweep(self.windows, self.hover_slots, tuple(self.steps))
+
+
+def sweeps(request: PlanRequest, tools: PlanTools) -> bool:
+    """A plan of ``request`` is made as a sweep: the CFC initial path, more than SWEEP_ABOVE_SLOTS dwell slots."""
+    return tools.builder is None and dwell_slots(request) > SWEEP_ABOVE_SLOTS
 
 
 def dwell_slots(request: PlanRequest) -> int:
