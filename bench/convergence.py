@@ -5,9 +5,12 @@ as ``companion plan`` plans them (median of ``--runs`` cold plans): the status (
 ``max_iters`` with the gap that remained: the relative change of the SCA objective in the last
 iteration, ``solve.gap`` of the plan file), the SCA iterations and the wall time. With
 ``--reference``, each shipped mission's plan is also iterated to convergence (tolerance 1e-4, up
-to 60 iterations) by Algorithm 4 with the CVXPY + Clarabel reference backend, from the plan
-itself, on the plan's own horizon: the objective (effort f1 (24)) of the plan against that of the
-polished one is the honest measure of how far from a fixed point the plan stopped.
+to 300 iterations) by Algorithm 4 with the CVXPY + Clarabel reference backend, from the plan
+itself, on the plan's own horizon, from the smallest proximal weight of the default configuration
+(``prox_min``: the plan is verified; from the cold weight the reference itself crept, and 60
+iterations had not converged on multi-sensor, 2 % above its fixed point): the objective (effort
+f1 (24)) of the plan against that of the polished one is the honest measure of how far from a fixed
+point the plan stopped. Whether the reference converged is in the JSON (``reference_converged``).
 A benchmark, not a test: the times depend on the machine's load.
 """
 
@@ -17,6 +20,7 @@ import argparse
 import json
 import statistics
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -26,14 +30,14 @@ from bench.scenarios import scenarios
 from companion.planning.context import context_for, per_slot_jammers
 from companion.planning.planner import plan_mission
 from companion.planning.qp.reference_cvxpy import ReferenceCvxpySolver
-from companion.planning.sca import ScaProblem, effort, run_sca, update_masks
+from companion.planning.sca import ScaConfig, ScaProblem, effort, run_sca, update_masks
 from companion.planning.types import PlanResult, VehicleState
 from uavdc.mission import Mission, load_mission
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "bench" / "results" / "convergence.json"
 REFERENCE_TOL = 1e-4
-REFERENCE_MAX_ITERS = 60
+REFERENCE_MAX_ITERS = 300
 
 
 def polished_by_reference(mission: Mission, plan: PlanResult) -> tuple[float, int, bool]:
@@ -41,8 +45,9 @@ def polished_by_reference(mission: Mission, plan: PlanResult) -> tuple[float, in
     ctx = context_for(mission, None)
     tr = plan.trajectory
     bits = np.array([s.data_bits for s in mission.sensors], dtype=float)
+    config = ScaConfig()
     problem = ScaProblem.build(mission, ctx.channel, VehicleState.at_rest(mission.start), tr.n_slots,
-                               per_slot_jammers(ctx, tr.p), bits)
+                               per_slot_jammers(ctx, tr.p), bits, config=replace(config, prox_data=config.prox_min))
     kappa, _, _ = update_masks(problem, tr.p, None, None)
     out = run_sca(problem, tr.p, kappa, ReferenceCvxpySolver(), max_iters=REFERENCE_MAX_ITERS, tol=REFERENCE_TOL)
     sol = out.solution

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,13 +11,16 @@ import pytest
 from companion.planning.bounds import best_rate_bps, data_time_bound
 from companion.planning.check import check_trajectory
 from companion.planning.context import context_for, per_slot_jammers
+from companion.planning.pipeline.finish import as_solution
 from companion.planning.pipeline.guide import hover_height_m
-from companion.planning.pipeline.sweep import SWEEP_CAP_SLOTS, slice_trajectory, still_run
+from companion.planning.pipeline.sweep import SWEEP_CAP_SLOTS, SWEEP_POLISH_PROX, slice_trajectory, still_run
 from companion.planning.planner import plan_mission
+from companion.planning.qp.fallback import DenseWithSparseFallback
 from companion.planning.qp.pool import SolverPool
 from companion.planning.qp.protocol import QpSolver
-from companion.planning.sca import ScaProblem
-from companion.planning.types import PlanResult, Trajectory
+from companion.planning.qp.sparse_piqp import SparsePiqpSolver
+from companion.planning.sca import ScaConfig, ScaProblem, linearize, update_masks
+from companion.planning.types import PlanResult, Trajectory, VehicleState
 from uavdc.mission import Mission, load_mission
 
 BENCH = Path(__file__).resolve().parents[2] / "bench" / "missions"
@@ -147,6 +151,29 @@ def test_a_short_swept_plan_is_polished_whole_and_a_long_hover_is_not(monkeypatc
     assert polished.feasible and windows.feasible
     assert "windows" in polished.notes[-1]  # swept, then polished whole
     assert max(window_sizes) <= SWEEP_CAP_SLOTS + 3 and max(sizes) == polished.trajectory.n_slots
-    # Freed from the windows' pins, Algorithm 4 lowers the effort (24) a good deal.
-    assert polished.stats.objective <= 0.9 * windows.stats.objective  # 8 iterations: about -17 %
+    # Freed from the windows' pins, Algorithm 4 lowers the effort (24) a good deal, to its fixed point.
+    assert polished.stats.objective <= 0.8 * windows.stats.objective  # about -32 %
+    assert polished.stats.status == "converged"
     assert all(s.bits_collected >= s.bits_required for s in polished.sensors)
+
+
+def test_the_polish_qp_starts_warm_from_the_plan_it_polishes() -> None:
+    multi = load_mission(BENCH.parent.parent / "missions" / "multi-sensor.json")
+    plan = plan_mission(multi)
+    tr, ctx = plan.trajectory, context_for(multi, None)
+    bits = np.array([s.data_bits for s in multi.sensors], dtype=float)
+    config = replace(ScaConfig(), prox_data=SWEEP_POLISH_PROX, prox_min=SWEEP_POLISH_PROX)
+    problem = ScaProblem.build(
+        multi, ctx.channel, VehicleState.at_rest(multi.start), tr.n_slots, per_slot_jammers(ctx, tr.p), bits,
+        config=config,
+    )
+    kappa, lam_xy, lam_z = update_masks(problem, tr.p, None, None)
+    lin = linearize(problem, tr.p, kappa, lam_xy, lam_z, config.prox_data)
+    cold, warm = (DenseWithSparseFallback(problem, SparsePiqpSolver) for _ in range(2))
+    assert warm.seed_if_cold(problem, lin, as_solution(tr, problem))
+    assert not warm.seed_if_cold(problem, lin, as_solution(tr, problem))  # once an active set is kept
+    from_cold, from_plan = cold.solve(problem, lin), warm.solve(problem, lin)
+    # From nothing, the 142-slot QP is a large cold start handed to the interior point; from the plan's
+    # active rows the active-set method solves it itself, to the same optimum.
+    assert cold.dense.last_gave_up and not warm.dense.last_gave_up
+    assert from_plan.objective == pytest.approx(from_cold.objective, rel=1e-4)

@@ -3,7 +3,8 @@
 - :func:`compress`: shorten a feasible plan's horizon towards minimum time (P0
   also minimises over N), by a few bisection trials, each kept only if it passes
   the exact check;
-- :func:`polish`: Algorithm 4 to its tolerance from the plan kept;
+- :func:`polish`: Algorithm 4 to its tolerance from the plan kept (its QP warm from the plan's
+  active rows, :func:`as_solution`);
 - :func:`short_of`: a plan made without the SNs that have no corridor, checked
   against all the data still required (so it reports their shortfall);
 - :func:`infeasible`: the result when no attempt passed the exact check.
@@ -21,8 +22,10 @@ from companion.planning.leg_profile import min_time_s
 from companion.planning.pipeline.attempt import CheckedIterates
 from companion.planning.pipeline.horizon import MIN_SLOTS, resample
 from companion.planning.pipeline.run import PlanRun, trajectory_of
+from companion.planning.qp.fallback import DenseWithSparseFallback
+from companion.planning.qp.protocol import QpSolution, QpStatus
 from companion.planning.reasons import BudgetExhausted, InfeasibleReason, NoPlanPassed, texts
-from companion.planning.sca import ScaConfig, ScaOutcome, ScaProblem, run_sca, update_masks
+from companion.planning.sca import ScaConfig, ScaOutcome, ScaProblem, linearize, run_sca, update_masks
 from companion.planning.types import PlanResult, SolveStats, SolveStatus, Trajectory
 from uavdc.errors import SolverFailed
 
@@ -30,6 +33,7 @@ __all__ = [
     "COMPRESS_MAX_ITERS",
     "COMPRESS_MIN_SURPLUS",
     "COMPRESS_TRIALS",
+    "as_solution",
     "compress",
     "infeasible",
     "polish",
@@ -145,7 +149,9 @@ def compress(run: PlanRun, result: PlanResult) -> PlanResult:
     return replace(best, stats=replace(best.stats, ms=run.elapsed_ms(), iterations=total))
 
 
-def polish(run: PlanRun, result: PlanResult, *, max_iters: int | None = None) -> PlanResult:
+def polish(
+    run: PlanRun, result: PlanResult, *, max_iters: int | None = None, prox: float | None = None
+) -> PlanResult:
     """Algorithm 4 to its tolerance from a feasible plan; kept only if it passes the exact check too.
 
     It starts with the smallest proximal weight (``prox_min``): the reference is
@@ -154,20 +160,28 @@ def polish(run: PlanRun, result: PlanResult, *, max_iters: int | None = None) ->
     plan's weight the iterates crept: on the shipped missions the objective still
     fell by 0.3-1 % per iteration after 20, and ended 10-17 % above its value at
     convergence; from ``prox_min`` they converge in 2-19 iterations.) ``max_iters``: at most
-    that many iterations (default: the plan's).
+    that many iterations (default: the plan's). ``prox``: the proximal weight to start from and the
+    floor it may shrink to (default ``prox_min``).
     """
     mission, ctx = run.mission, run.ctx
     tr = result.trajectory
     jam_slots = per_slot_jammers(ctx, tr.p)
     config = run.options.config or ScaConfig()
-    config = replace(config, prox_data=config.prox_min)
+    floor = config.prox_min if prox is None else prox
+    config = replace(config, prox_data=floor, prox_min=floor)
     problem = ScaProblem.build(mission, ctx.channel, run.state, tr.n_slots, jam_slots, run.bits, config=config)
-    kappa, _, _ = update_masks(problem, tr.p, None, None)
+    kappa, lam_xy, lam_z = update_masks(problem, tr.p, None, None)
+    solver = run.solver(problem)
+    if isinstance(solver, DenseWithSparseFallback):
+        lin = linearize(problem, tr.p, kappa, lam_xy, lam_z, config.prox_data)
+        solver.seed_if_cold(problem, lin, as_solution(tr, problem))
     best = result
     iterations = result.stats.iterations
     try:
         iters = run.max_iters if max_iters is None else max_iters
-        out = run_sca(problem, tr.p, kappa, run.solver(problem), max_iters=iters, tol=mission.planner.sca_tol)
+        out = run_sca(
+            problem, tr.p, kappa, solver, max_iters=iters, tol=mission.planner.sca_tol, stop=run.out_of_time
+        )
     except SolverFailed:
         out = None
     if out is not None:
@@ -190,6 +204,16 @@ def polish(run: PlanRun, result: PlanResult, *, max_iters: int | None = None) ->
                 notes=ctx.notes + texts(out.slacks),
             )
     return replace(best, stats=replace(best.stats, ms=run.elapsed_ms(), iterations=iterations))
+
+
+def as_solution(tr: Trajectory, problem: ScaProblem) -> QpSolution:
+    """A verified plan as a solution of ``problem`` (same horizon, no slack): whose active rows start the polish."""
+    k_sn = problem.bits_required.size
+    return QpSolution(
+        p=tr.p, v=tr.v, a=tr.a, j=tr.j, objective=float("nan"), effort=float("nan"),
+        slack_obstacle=np.zeros(tr.n_slots + 1), slack_rate=np.zeros(k_sn), slack_data=np.zeros(k_sn),
+        status=QpStatus.OPTIMAL,
+    )
 
 
 def short_of(run: PlanRun, result: PlanResult, window: int | None = None) -> PlanResult:

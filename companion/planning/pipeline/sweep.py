@@ -20,7 +20,7 @@ made the way the receding horizon flies it (:mod:`~companion.planning.pipeline.g
 5. a swept plan of at most SWEEP_POLISH_SLOTS slots, with no more than SWEEP_POLISH_HOVER_SLOTS
    hover slots taken as they were, is then iterated whole for SWEEP_POLISH_ITERS iterations
    (:func:`~companion.planning.pipeline.finish.polish`), which frees the pins the windows were
-   held to (multi-sensor: the effort falls by 17 %).
+   held to (multi-sensor: the effort falls by 32 %, to a fixed point of Algorithm 4).
 
 So the number of SCA subproblems grows with the manoeuvres and no window has more
 than ``cap`` slots, whatever the data volume (nor has the polish, of a short plan
@@ -52,6 +52,7 @@ __all__ = [
     "SWEEP_CAP_SLOTS",
     "SWEEP_POLISH_HOVER_SLOTS",
     "SWEEP_POLISH_ITERS",
+    "SWEEP_POLISH_PROX",
     "SWEEP_POLISH_SLOTS",
     "Sweep",
     "dwell_slots",
@@ -77,9 +78,12 @@ SWEEP_ABOVE_SLOTS = 3 * SWEEP_CAP_SLOTS
 SWEEP_POLISH_SLOTS = 200
 # ... and which took no more hover slots as they were than this (a long hover stays out of the SCA).
 SWEEP_POLISH_HOVER_SLOTS = 20
-# ... in at most this many SCA iterations (multi-sensor: 8 take its effort from 39 % to 20 % above the
-# CVXPY-polished reference in about 65 ms; 20 to 11.5 % in about 150 ms, beyond the cold-plan budget).
-SWEEP_POLISH_ITERS = 8
+# ... in at most this many SCA iterations, from this proximal weight and down to it (below
+# ``ScaConfig.prox_min``: the windows' plan is verified, so the trust region need not hold it back;
+# from prox_min the iterates crept, multi-sensor 102 iterations to converge; from 1e-6 it converges in
+# 17, and the four swept shipped plans end within 0.5 % of the CVXPY reference, bench.convergence).
+SWEEP_POLISH_ITERS = 20
+SWEEP_POLISH_PROX = 1e-6
 # A state is at rest below these (m/s, m/s², m): a hover's slots are copies of one state.
 REST_TOL = 1e-6
 
@@ -221,7 +225,7 @@ def plan_in_windows(
         # Short enough to iterate whole, and no long hover that the sweep kept out of the SCA: free the pins
         # the windows were held to (Algorithm 4 to its tolerance from the swept plan, kept only if it passes
         # the exact check).
-        polished = polish(run, result, max_iters=SWEEP_POLISH_ITERS)
+        polished = polish(run, result, max_iters=SWEEP_POLISH_ITERS, prox=SWEEP_POLISH_PROX)
         if polished.trajectory is not result.trajectory:
             done.steps.append("polish")
             result = replace(polished, notes=result.notes)

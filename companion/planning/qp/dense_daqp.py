@@ -209,6 +209,11 @@ class DenseDaqpSolver:
         """Codes (:func:`~companion.planning.qp.dense_rows.row_code`) of the rows active at the last solution."""
         return self._active.copy()
 
+    @property
+    def has_active_set(self) -> bool:
+        """An active set is kept from an earlier solve (the next one starts warm)."""
+        return self._active.size != 0
+
     def forget(self) -> None:
         """Drop the kept active set (the next solve starts cold)."""
         self._slacks_needed = False

@@ -53,6 +53,18 @@ class DenseWithSparseFallback:
     def compatible(self, problem: ScaProblem) -> bool:
         return self.dense.compatible(problem)
 
+    def seed_if_cold(self, problem: ScaProblem, lin: Linearization, sol: QpSolution) -> bool:
+        """Start the dense solve from the rows active at ``sol`` when no active set is kept; True if it did.
+
+        For a new horizon whose reference already is a plan (a polish): from nothing, its first
+        solve would be a large cold start, left to the interior point (multi-sensor, 142 slots:
+        about 100 ms of a 250 ms polish); from the plan's own active rows DAQP starts warm.
+        """
+        if self.dense.has_active_set:
+            return False
+        self.dense.seed(problem, lin, sol)
+        return True
+
     def solve(self, problem: ScaProblem, lin: Linearization) -> QpSolution:
         try:
             sol = self.dense.solve(problem, lin)
