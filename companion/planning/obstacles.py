@@ -11,7 +11,13 @@ the inflated top (linear in it).
 
 The correction moves points sideways only, so towers too tall to overfly
 (height + safe > h_max) are flown around just like short ones, and the
-corridor height is kept.
+corridor height is kept. It does not thread a passage between two obstacles
+narrower than the safe distance (between their inflated discs): such a gap is
+closed by a bridge for the correction (:func:`_bridged`), so the initial path
+goes around the pair. The gap is legal, but the plan would have to pass it at
+speed within less than the safe distance, and the SCA's half-planes (52) at the
+slots do not hold a B-spline to it between them (one SN behind a row of
+cylinders 4 m apart: the first window failed by 9 m, docs/planning-at-scale.md).
 """
 
 from __future__ import annotations
@@ -48,6 +54,37 @@ def _obstacle_arrays(mission: Mission) -> tuple[FloatArray, FloatArray, FloatArr
     r_safe = np.array([o.radius_m + sd for o in obs], dtype=float)
     tops = np.array([o.height_m + sd for o in obs], dtype=float)
     return centres, r_safe, tops
+
+
+def _bridged(
+    obs: tuple[FloatArray, FloatArray, FloatArray], max_gap_m: float, keep_clear: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``obs`` with a bridge over every gap narrower than ``max_gap_m`` between two inflated discs.
+
+    A bridge is a disc centred in the gap on the line between the two axes, as wide as the
+    smaller disc plus the gap and as high as the lower of the two: every path between the pair
+    crosses that line, and all of it is covered; and a path through the gap has points inside the
+    bridge, which the correction pushes out as it pushes them out of one obstacle (a thin bridge
+    leaves only the segment blocked, and no single sideways push clears it past the pair). A
+    bridge over one of the ``keep_clear`` points (xy; the path's fixed ends) is left out.
+    """
+    centres, r_safe, tops = obs
+    d = np.hypot(centres[:, None, 0] - centres[None, :, 0], centres[:, None, 1] - centres[None, :, 1])
+    gap = d - r_safe[:, None] - r_safe[None, :]
+    i, j = np.nonzero(np.triu((gap > 0.0) & (gap < max_gap_m), k=1))
+    if i.size == 0:
+        return obs
+    g = gap[i, j]
+    u = (centres[j] - centres[i]) / d[i, j][:, None]
+    mid = centres[i] + (r_safe[i] + 0.5 * g)[:, None] * u
+    rad = 0.5 * g + np.minimum(r_safe[i], r_safe[j])
+    near = np.hypot(mid[:, None, 0] - keep_clear[None, :, 0], mid[:, None, 1] - keep_clear[None, :, 1])
+    keep = ~np.any(near <= rad[:, None], axis=1)
+    return (
+        np.vstack([centres, mid[keep]]),
+        np.concatenate([r_safe, rad[keep]]),
+        np.concatenate([tops, np.minimum(tops[i], tops[j])[keep]]),
+    )
 
 
 def point_margins_m(points: ArrayLike, mission: Mission) -> FloatArray:
@@ -249,13 +286,28 @@ def correct_path(points: ArrayLike, mission: Mission, step_m: float = 1.0) -> Fl
     segments (i, i+1), moving point i, so the segment into the fixed goal is fixed
     too. Sweeps repeat (at most MAX_ROUNDS) until nothing moves. The first point (the
     current state) and the last point (the goal) never move. Heights are unchanged.
+    Gaps narrower than the safe distance are bridged (the module docstring) unless the
+    path cannot be cleared around them.
     """
     pts = np.array(points, dtype=float, copy=True)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must be (N, 3), got {pts.shape}")
     if not mission.obstacles or pts.shape[0] < 3:
         return pts
-    obs = _obstacle_arrays(mission)
+    exact = _obstacle_arrays(mission)
+    ends = pts[[0, -1], :2]
+    bridged = _bridged(exact, mission.vehicle.safe_distance_m, ends)
+    if bridged is not exact:
+        out = _corrected(pts, bridged, step_m)
+        if not _blocked(out[:-1], out[1:], exact).any():
+            return out
+        # No way round the bridged pairs (or none this correction finds): thread the gaps after all.
+    return _corrected(pts, exact, step_m)
+
+
+def _corrected(points: FloatArray, obs: tuple[FloatArray, FloatArray, FloatArray], step_m: float) -> FloatArray:
+    """:func:`correct_path` against the obstacles ``obs`` (centres, inflated radii, inflated tops)."""
+    pts = points.copy()
     max_shift = 4.0 * float(obs[1].max()) + 50.0
     last = pts.shape[0] - 1
     tangent = np.zeros_like(pts)

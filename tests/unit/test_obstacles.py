@@ -128,3 +128,26 @@ def test_correct_path_rejects_bad_shapes() -> None:
     m = load_mission(ROOT / "missions" / "paper-static-jamming.json")
     with pytest.raises(ValueError):
         correct_path(np.zeros((5, 2)), m)
+
+
+@pytest.mark.parametrize(("gap_m", "threads"), [(4.0, False), (16.0, True)])
+def test_a_gap_narrower_than_the_safe_distance_is_flown_around(gap_m: float, threads: bool) -> None:
+    # Two towers too tall to overfly either side of the route; the gap between their inflated discs
+    # (radius 20 + safe distance 10) is gap_m wide. The straight line through it is legal either way.
+    y = 30.0 + 0.5 * gap_m
+    towers = [
+        {"id": f"t{i}", "center": [250.0, side * y], "radius_m": 20.0, "height_m": 400.0}
+        for i, side in enumerate((1.0, -1.0))
+    ]
+    m = _with_obstacles(towers, h_max_m=200.0)
+    assert m.vehicle.safe_distance_m == 10.0
+    pts = _straight(m, 40)
+    assert segments_clear(pts, m)
+    out = correct_path(pts, m)
+    assert segments_clear(out, m)
+    if threads:
+        assert np.array_equal(out, pts)
+    else:
+        # Round the pair: where the path passes the towers it is outside both inflated discs' span.
+        near = np.abs(out[:, 0] - 250.0) < 10.0
+        assert near.any() and float(np.min(np.abs(out[near, 1]))) >= y + 30.0 - 1e-6

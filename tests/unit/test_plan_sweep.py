@@ -177,3 +177,15 @@ def test_the_polish_qp_starts_warm_from_the_plan_it_polishes() -> None:
     # active rows the active-set method solves it itself, to the same optimum.
     assert cold.dense.last_gave_up and not warm.dense.last_gave_up
     assert from_plan.objective == pytest.approx(from_cold.objective, rel=1e-4)
+
+
+def test_a_sensor_behind_a_row_of_narrow_gaps_is_planned() -> None:
+    from bench.scaling import BASE, mission
+
+    # One SN behind a row of cylinders whose inflated discs leave 4 m gaps: the guide used to thread
+    # one at speed and the first window failed by 9 m; now it goes round through the row's opening.
+    m = mission(load_mission(BASE), 1, 20, 2000)
+    result = plan_mission(m)
+    assert result.feasible, [str(w) for w in result.why]
+    assert result.min_clearance_m >= 0.0
+    assert all(s.bits_collected >= s.bits_required for s in result.sensors)
