@@ -189,3 +189,18 @@ def test_a_sensor_behind_a_row_of_narrow_gaps_is_planned() -> None:
     assert result.feasible, [str(w) for w in result.why]
     assert result.min_clearance_m >= 0.0
     assert all(s.bits_collected >= s.bits_required for s in result.sensors)
+
+
+def test_the_last_window_of_a_long_hover_is_compressed(monkeypatch: pytest.MonkeyPatch) -> None:
+    import companion.planning.pipeline.sweep as sweep
+
+    # One SN, 2 Mbit: a hover too long to polish the plan whole; the last window (the climb and the
+    # transit to the goal) is the guide's timing unless it is compressed.
+    m = _with_data(load_mission(BENCH / "one-sn-20m.json"), 2e6)
+    compressed, _ = _plan(m)
+    monkeypatch.setattr(sweep, "_finished_end", lambda run, opts, state, bits, result: result)
+    guide_timed, _ = _plan(m)
+    assert compressed.feasible and guide_timed.feasible
+    assert "windows" in compressed.notes[-1]
+    assert _duration(compressed) <= _duration(guide_timed) - 5.0
+    assert all(s.bits_collected >= s.bits_required for s in compressed.sensors)

@@ -115,7 +115,7 @@ def _trial(run: PlanRun, result: PlanResult, best: PlanResult, n_try: int) -> tu
     return kept, out.iterations
 
 
-def compress(run: PlanRun, result: PlanResult) -> PlanResult:
+def compress(run: PlanRun, result: PlanResult, *, guide_timed: bool = False) -> PlanResult:
     """Shorten the horizon of a feasible plan towards minimum time (P0 also minimises over N).
 
     The initial path's horizon is generous: its polyline is longer than the
@@ -126,10 +126,18 @@ def compress(run: PlanRun, result: PlanResult) -> PlanResult:
     non-transit slots by the surplus of collected over required bits. Each trial
     re-solves from the resampled solution and is kept only if it passes the
     exact check; a few bisection steps at most.
+
+    ``guide_timed``: the plan's horizon is the guide's timing, not Algorithm 2's dwell at r_th (a
+    swept plan, :mod:`~companion.planning.pipeline.sweep`): its dwell is already sized by the exact
+    rate, so its data surplus says nothing of the slots to gain, and the first guess is halfway
+    to the lower bound (one SN, 2 Mbit: the last window, the climb from the hover and the transit
+    to the goal, flew 13 m/s of 25 at the guide's timing; compressed, the plan is 102 → 94 s).
     """
     tr = result.trajectory
     lower = _lower_bound(run, tr)
     guess = _first_guess(run, result, lower)
+    if guess is None and guide_timed:
+        guess = (lower + tr.n_slots) // 2
     if guess is None:
         return result
     need_data = bool(np.any(run.bits > 0))

@@ -16,7 +16,9 @@ made the way the receding horizon flies it (:mod:`~companion.planning.pipeline.g
 3. where the rest begins with the vehicle at rest at one point (a hover), those
    slots are taken as they are: they satisfy the dynamics (12)-(14) with zero
    jerk, and the exact check at the end verifies them with the rest;
-4. the last window reaches the goal at rest with the SCA on its whole horizon;
+4. the last window reaches the goal at rest with the SCA on its whole horizon; when the plan
+   will not be polished whole (5.), that window is compressed (its horizon is the guide's
+   timing) and polished like a whole-horizon plan;
 5. a swept plan of at most SWEEP_POLISH_SLOTS slots, with no more than SWEEP_POLISH_HOVER_SLOTS
    hover slots taken as they were, is then iterated whole for SWEEP_POLISH_ITERS iterations
    (:func:`~companion.planning.pipeline.finish.polish`), which frees the pins the windows were
@@ -39,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.planning.context import per_slot_jammers
-from companion.planning.pipeline.finish import polish
+from companion.planning.pipeline.finish import compress, polish
 from companion.planning.pipeline.horizon import MIN_SLOTS
 from companion.planning.pipeline.plan import plan_from_state
 from companion.planning.pipeline.request import PlanOptions, PlanRequest, PlanTools
@@ -213,6 +215,11 @@ def plan_in_windows(
         traj = result.trajectory
         pin = min(round((result.verified_until_s - float(traj.t_s[0])) / slot), traj.n_slots)
         if not result.feasible or pin >= traj.n_slots:
+            total = sum(q.n_slots for q in done.parts) + traj.n_slots
+            if result.feasible and not _polished_whole(total, done.hover_slots):
+                # The last window reaches the goal at rest on its whole horizon, but at the guide's
+                # timing: compressed and polished here, since the whole plan will not be.
+                traj = _finished_end(run, opts, state, bits, result).trajectory
             done.parts.append(traj)
             failed = None if result.feasible else result
             break
@@ -220,16 +227,34 @@ def plan_in_windows(
         bits = np.maximum(bits - _collected(run, done.parts[-1]), 0.0)
         state, warm = _state_at(traj, pin), slice_trajectory(traj, pin, traj.n_slots)
     result = _result(run, done, failed, t_start)
-    short = result.trajectory.n_slots <= SWEEP_POLISH_SLOTS and done.hover_slots <= SWEEP_POLISH_HOVER_SLOTS
-    if result.feasible and short and not run.out_of_time():
+    if result.feasible and _polished_whole(result.trajectory.n_slots, done.hover_slots) and not run.out_of_time():
         # Short enough to iterate whole, and no long hover that the sweep kept out of the SCA: free the pins
         # the windows were held to (Algorithm 4 to its tolerance from the swept plan, kept only if it passes
-        # the exact check).
+        # the exact check). Not compressed: its trials cost more than the cold plan's budget
+        # (docs/planning-at-scale.md).
         polished = polish(run, result, max_iters=SWEEP_POLISH_ITERS, prox=SWEEP_POLISH_PROX)
         if polished.trajectory is not result.trajectory:
             done.steps.append("polish")
             result = replace(polished, notes=result.notes)
     return result, done.sweep()
+
+
+def _polished_whole(n_slots: int, hover_slots: int) -> bool:
+    """A swept plan this long, with this many hover slots taken as they were, is compressed and polished whole."""
+    return n_slots <= SWEEP_POLISH_SLOTS and hover_slots <= SWEEP_POLISH_HOVER_SLOTS
+
+
+def _finished_end(
+    run: PlanRun, opts: PlanOptions, state: VehicleState, bits: FloatArray, result: PlanResult
+) -> PlanResult:
+    """The last window's plan (from ``state``, for ``bits``, to the goal at rest) compressed and polished."""
+    end = PlanRun(PlanRequest.of(run.ctx, state, bits), opts, run.tools, [])
+    end.set_corridors(result.corridors)
+    end.leave_out(end.hopeless())
+    if end.out_of_time():
+        return result
+    compressed = compress(end, result, guide_timed=True)
+    return polish(end, compressed, max_iters=SWEEP_POLISH_ITERS, prox=SWEEP_POLISH_PROX)
 
 
 def _result(run: PlanRun, done: _Progress, failed: PlanResult | None, t_start: float) -> PlanResult:
