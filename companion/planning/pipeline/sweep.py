@@ -240,7 +240,7 @@ def plan_in_windows(
 
 
 def _polished_whole(n_slots: int, hover_slots: int) -> bool:
-    """A swept plan this long, with this many hover slots taken as they were, is compressed and polished whole."""
+    """A swept plan this long, with this many hover slots taken as they were, is polished whole."""
     return n_slots <= SWEEP_POLISH_SLOTS and hover_slots <= SWEEP_POLISH_HOVER_SLOTS
 
 
