@@ -229,6 +229,11 @@ class GroundLink:
                 # A bug in the link must not end it for the rest of the flight; log it and start over.
                 self._last_error = f"internal error: {exc!r}"
                 _log.exception("ground link failed")
+            if self._closing:
+                # The link is closing: an error the session raised while it shut down (the MQTT client's
+                # disconnect failing under the cancellation) replaced the CancelledError. Not an outage:
+                # reconnecting would keep the link, and the process, alive for ever.
+                raise asyncio.CancelledError
             self._state = LinkState.WAITING
             await self._sleep(self._backoff.next_delay_s())
 

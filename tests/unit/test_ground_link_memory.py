@@ -210,3 +210,27 @@ async def test_a_failing_status_does_not_end_the_link(caplog: pytest.LogCaptureF
     assert broker.sessions[0].on("uavdc/1/status")[0]["seq"] == 1
     assert caplog.text.count("status() failed") == 1  # logged once, not at the status rate
     assert broker.sessions[0].on("uavdc/1/events")[0]["text"] == "command abort accepted"
+
+
+class _FailingClose(Broker):
+    """A session whose closing raises the client's error (aiomqtt's disconnect failing while cancelled)."""
+
+    @asynccontextmanager
+    async def __call__(self, settings: MqttSettings, *, client_id: str,
+                       will: tuple[str, bytes] | None = None) -> AsyncIterator[Session]:
+        async with super().__call__(settings, client_id=client_id, will=will) as s:
+            try:
+                yield s
+            finally:
+                raise GroundLinkError("broker mqtt://127.0.0.1:1: Operation timed out")
+
+
+async def test_closing_ends_the_link_even_if_the_session_fails_while_it_closes() -> None:
+    # Found in `companion run --mqtt`: on Ctrl-C the session's own error replaced the cancellation, the
+    # link took it for an outage and reconnected for ever, and the process never exited.
+    clock, broker = FakeClock(), _FailingClose()
+    link = GroundLink(SETTINGS, Core(), clock=clock, sleep=clock.sleep, session_factory=broker)
+    async with link:
+        await link.wait_connected()
+    assert link.state is LinkState.CLOSED
+    assert len(broker.sessions) == 1  # no new connection after the close
