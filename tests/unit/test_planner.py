@@ -165,3 +165,27 @@ def test_compression_shortens_the_mission_and_stays_feasible(plans: dict[str, tu
     assert short.trajectory.n_slots < 0.8 * long_plan.trajectory.n_slots
     assert short.sensors[0].bits_collected >= m.sensors[0].data_bits
     assert short.min_clearance_m >= 0.0
+
+
+@pytest.mark.parametrize("initializer", ["cfc", "astar"])
+def test_compression_bisects_until_one_slot_shorter_fails(initializer: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    # With three trials the CFC plan of this mission stopped at 38 slots: its first horizon (Algorithm 2's
+    # dwell at r_th) is three times the shortest, and the bisection ran out of trials, not of bracket.
+    import companion.planning.pipeline.finish as finish
+
+    tried: list[tuple[int, bool]] = []
+    trial = finish._trial
+
+    def recorded(run, result, best, n_try):  # type: ignore[no-untyped-def]
+        out = trial(run, result, best, n_try)
+        tried.append((n_try, out[0] is not None))
+        return out
+
+    monkeypatch.setattr(finish, "_trial", recorded)
+    m = load_mission(MISSION_DIR / "paper-static-jamming.json")
+    res = plan_mission(m, initializer=initializer, compress=True, sweep=False)
+    assert res.feasible, res.reasons
+    n = res.trajectory.n_slots
+    assert (n, True) in tried  # the horizon flown is one a trial verified
+    assert (n - 1, False) in tried  # and one slot fewer was tried and failed the exact check
+    assert len(tried) <= finish.COMPRESS_TRIALS

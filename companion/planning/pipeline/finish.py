@@ -40,9 +40,11 @@ __all__ = [
     "short_of",
 ]
 
-# Horizon compression: only when the plan collects this much more than required; trials.
+# Horizon compression: only when the plan collects this much more than required; trials (enough for the
+# bisection to close a bracket of 2**8 slots to one: with 3 the CFC plans, whose first horizon is Algorithm
+# 2's generous dwell, stopped 4-5 slots above the shortest verified horizon, e.g. 38 s where 34 s passes).
 COMPRESS_MIN_SURPLUS = 1.1
-COMPRESS_TRIALS = 3
+COMPRESS_TRIALS = 8
 COMPRESS_MAX_ITERS = 5  # SCA iterations per trial (warm from the resampled solution)
 
 
@@ -125,7 +127,8 @@ def compress(run: PlanRun, result: PlanResult, *, guide_timed: bool = False) -> 
     and acceleration); with data to collect, the first guess shrinks the
     non-transit slots by the surplus of collected over required bits. Each trial
     re-solves from the resampled solution and is kept only if it passes the
-    exact check; a few bisection steps at most.
+    exact check; bisection steps until the bracket is one slot wide (at most COMPRESS_TRIALS, and
+    never past the plan's time budget: each trial is anytime, the best verified horizon is kept).
 
     ``guide_timed``: the plan's horizon is the guide's timing, not Algorithm 2's dwell at r_th (a
     swept plan, :mod:`~companion.planning.pipeline.sweep`): its dwell is already sized by the exact
