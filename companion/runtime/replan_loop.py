@@ -24,7 +24,10 @@ Algorithm 5 (docs/paper-corrections.md, Algorithm 5): while ‖p − goal‖ > �
   first plan is the whole mission
   (:meth:`~companion.runtime.planner_worker.PlannerWorker.plan_ahead`, compressed towards
   minimum time) within a budget of its own, longer than a replan's (:meth:`ReplanLoop.first_budget_ms`), started
-  twice that ahead; the replans start warm from it and keep its timing.
+  twice that ahead; the replans start warm from it and keep its timing. A climb flown as a setpoint
+  spline (:meth:`ReplanLoop.expect_climb`) ends at rest exactly where and when its spline says: the
+  first plan is then asked during the climb, to start at its end (:meth:`ReplanLoop.climb_ahead`), so
+  the vehicle does not hover for it and the plan has the time the climb leaves.
 * **Plan age.** The loop knows when it last adopted a plan; no adopted replan for
   :attr:`ReplanLoop.stall_after_s` while replanning is allowed is an event, and so is the
   first adoption after it.
@@ -46,6 +49,7 @@ from companion.planning.types import PlanResult, Trajectory, VehicleState
 from companion.runtime.clock import VehicleClock
 from companion.runtime.control import FlightControl
 from companion.runtime.jammers import JammerService
+from companion.runtime.phases import Phase
 from companion.runtime.planner_log import PlannerLog
 from companion.runtime.planner_worker import PlannerWorker, ReplanFailure
 from companion.runtime.sensors import SensorService
@@ -68,10 +72,12 @@ from companion.runtime.telemetry_view import TelemetryView
 from uavdc.mission import Mission
 
 __all__ = [
+    "AHEAD_CLIMB_SHARE",
     "REANCHOR_ERROR_M",
     "REPLAN_LEAD_MAX_S",
     "REPLAN_LEAD_S",
     "STALL_AFTER_S",
+    "ClimbAhead",
     "FlownPlan",
     "ReplanLoop",
     "verified_until_s",
@@ -98,6 +104,9 @@ AHEAD_BUDGET_MS = 1000.0
 AHEAD_LEAD_FACTOR = 2.0
 AHEAD_LEAD_MAX_S = 3.0
 AHEAD_AT_REST_MPS = 1.0  # as the climb counts as done (Sequencer._climbed)
+# A first plan asked during a setpoint climb is asked once this share of the climb is flown at the earliest
+# (the jammer estimate improves with every bearing the climb brings), with at least the hover's budget.
+AHEAD_CLIMB_SHARE = 0.5
 AHEAD_TRIES = 2  # a first plan that came back too late to join the hold is asked for once more
 # A plan's last state counts as at rest below these (m/s, m/s²): its spline then ends in a verified hold.
 AT_REST = (1e-3, 1e-3)
@@ -122,6 +131,16 @@ class FlownPlan:
     verified_until_s: float
     stop_start_s: float | None
     source: SetpointSource
+
+
+@dataclass(frozen=True, slots=True)
+class ClimbAhead:
+    """When the first plan of a setpoint climb is asked (``ask_s``), where it starts (the climb's end position,
+    at rest, at ``start_s``; vehicle s) and its budget (wall ms)."""
+
+    ask_s: float
+    start_s: float
+    budget_ms: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,6 +170,7 @@ class ReplanLoop:
         self._latency_wall_s: list[float] = []
         self._ahead_asked = 0  # times the first plan was asked for (again when the first was not flown)
         self._unflown = False  # the last feasible plan was not adopted: the planner must not warm-start from it
+        self._climb: UniformBSpline | None = None  # the setpoint climb being flown, until its first plan is asked
         veh = mission.vehicle
         self.limits = BlendLimits.of(veh.a_max_mps2, mission.planner.slot_s, veh.safe_distance_m)
         self.stall_after_s = max(STALL_AFTER_S, 3.0 / mission.planner.replan_hz)
@@ -195,15 +215,22 @@ class ReplanLoop:
     async def _replan_forever(self) -> None:
         period = 1.0 / self._mission.planner.replan_hz
         while True:
-            if self._control.may_replan:
-                try:
-                    await self.replan_once()
-                except Exception as exc:  # planner trouble never ends the flight
-                    self.replans_failed += 1
-                    self._events.emit("replan", f"error {type(exc).__name__}: {exc}")
+            # Cleared before the replan: a request made while it runs (a new set of SNs to serve) is served next.
             self._now.clear()
+            wait_s = period
+            try:
+                if self._control.may_replan:
+                    await self.replan_once()
+                elif (due := self.climb_ahead_due()) is not None:
+                    if due.ask_s <= self._clock.now():
+                        await self.climb_ahead(due)
+                    else:
+                        wait_s = min(period, due.ask_s - self._clock.now())
+            except Exception as exc:  # planner trouble never ends the flight
+                self.replans_failed += 1
+                self._events.emit("replan", f"error {type(exc).__name__}: {exc}")
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._now.wait(), self._clock.wall_s(period))
+                await asyncio.wait_for(self._now.wait(), self._clock.wall_s(wait_s))
 
     async def _watch(self) -> None:
         while True:
@@ -266,6 +293,48 @@ class ReplanLoop:
         """The first plan's time budget (wall ms): AHEAD_BUDGET_MS, and at the clock's rate no more than
         AHEAD_LEAD_MAX_S of vehicle time over AHEAD_LEAD_FACTOR."""
         return min(AHEAD_BUDGET_MS, 1e3 * AHEAD_LEAD_MAX_S / (AHEAD_LEAD_FACTOR * self._clock.rate))
+
+    def expect_climb(self, climb: UniformBSpline | None) -> None:
+        """The take-off climb flown now as this setpoint spline (None: no longer): its first plan is asked
+        during it (:meth:`climb_ahead`)."""
+        self._climb = climb
+        self.request_now()
+
+    def climb_timing(self, climb_t0_s: float, climb_end_s: float) -> ClimbAhead:
+        """When to ask the first plan of a climb from ``climb_t0_s`` to ``climb_end_s`` (vehicle s), and its budget.
+
+        Asked no earlier than AHEAD_CLIMB_SHARE into the climb; the budget is what the rest of it leaves at
+        AHEAD_LEAD_FACTOR (as a hover's lead: a budget-stopped plan overruns by an iteration), never less
+        than the hover's own (:meth:`first_budget_ms`), at most AHEAD_BUDGET_MS. The plan starts at the
+        climb's end, or as much later as that hover budget needs when the climb is too short for it.
+        """
+        rate = self._clock.rate
+        span_s = (1.0 - AHEAD_CLIMB_SHARE) * max(climb_end_s - climb_t0_s, 0.0)
+        budget = min(AHEAD_BUDGET_MS, max(self.first_budget_ms(), 1e3 * span_s / (AHEAD_LEAD_FACTOR * rate)))
+        lead = max(self.replan_lead_s(), AHEAD_LEAD_FACTOR * budget / 1e3 * rate)
+        start = max(climb_end_s, climb_end_s - span_s + lead)
+        return ClimbAhead(ask_s=start - lead, start_s=start, budget_ms=budget)
+
+    def climb_ahead_due(self) -> ClimbAhead | None:
+        """The climb's first plan while it may still be asked: a climb in our hands, nothing flown yet."""
+        climb = self._climb
+        if climb is None or self.flown is not None or self._ahead_asked >= AHEAD_TRIES:
+            return None
+        if self._control.phase is not Phase.TAKEOFF or not self._control.in_control:
+            return None
+        return self.climb_timing(climb.t0_s, climb.t_end_s)
+
+    async def climb_ahead(self, due: ClimbAhead) -> bool:
+        """The first plan, the whole mission from the climb's end at rest (``due``); True when adopted.
+
+        Asked once per climb: when it finds nothing, or comes back too late to join the climb's end, the
+        hover after the climb asks again (:meth:`replan_once`)."""
+        climb = self._climb
+        assert climb is not None
+        self._climb = None
+        p, _, _ = climb.evaluate(climb.t_end_s)
+        start = self._within_limits(VehicleState.at_rest(list(p), t_s=due.start_s))
+        return await self._plan(start, ahead=True, budget_ms=due.budget_ms)
 
     def first_lead_s(self) -> float:
         """How far ahead (vehicle s) the first plan starts: AHEAD_LEAD_FACTOR times its budget at the clock's
@@ -338,6 +407,10 @@ class ReplanLoop:
         start = self._start(lead)
         if start is None:
             return False
+        return await self._plan(start, ahead=ahead, budget_ms=self.first_budget_ms() if ahead else self.budget_ms())
+
+    async def _plan(self, start: VehicleState, *, ahead: bool, budget_ms: float) -> bool:
+        """Ask the planner from ``start`` (the first plan: the whole mission, ``ahead``), record and adopt it."""
         jammers = self._jammers.planner_estimates(start.t_s)
         tracked = self._jammers.tracked_now()
         loop = asyncio.get_running_loop()
@@ -346,11 +419,10 @@ class ReplanLoop:
         forget, self._unflown = self._unflown, False
         if ahead:
             self._ahead_asked += 1
-            outcome = await self._worker.plan_ahead(start, jammers, requested, budget_ms=self.first_budget_ms(),
+            outcome = await self._worker.plan_ahead(start, jammers, requested, budget_ms=budget_ms,
                                                     forget_newest=forget)
         else:
-            outcome = await self._worker.replan(start, jammers, requested, budget_ms=self.budget_ms(),
-                                                forget_newest=forget)
+            outcome = await self._worker.replan(start, jammers, requested, budget_ms=budget_ms, forget_newest=forget)
             # Only the replans' latency sets the lead (the first plan's would set it for ten replans).
             self._latency_wall_s = [*self._latency_wall_s[-19:], loop.time() - t_sent]
         self.replans += 1

@@ -205,12 +205,18 @@ class Sequencer:
         if ap.climbs_with_setpoints:
             st = self._view.measured_state()
             assert st is not None
-            streamer.set_source(SplineSource(flight.takeoff_climb(st), near_ground_ok=True))
+            climb = flight.takeoff_climb(st)
+            streamer.set_source(SplineSource(climb, near_ground_ok=True))
+            flight.replan.expect_climb(climb)  # its first plan starts where the climb ends
         else:
             await ap.takeoff(self._link, h)
         climb_s = 60.0 + 3 * h + 2 * h / min(CLIMB_V_MPS, self._mission.vehicle.v_max_mps)
-        await sleep_until(lambda: self._climbed(h) or self._control.phase not in (Phase.TAKEOFF, Phase.HOLD),
-                          self._clock.wall_s(climb_s), what=f"take-off to {h:g} m")
+        climbing = (Phase.TAKEOFF, Phase.HOLD)
+        try:
+            await sleep_until(lambda: self._climbed(h, flight) or self._control.phase not in climbing,
+                              self._clock.wall_s(climb_s), what=f"take-off to {h:g} m")
+        finally:
+            flight.replan.expect_climb(None)
         st = self._view.measured_state()
         assert st is not None
         if self._control.phase is not Phase.TAKEOFF:
@@ -220,7 +226,12 @@ class Sequencer:
             streamer.enabled = True
         self._events.emit("flight", f"at take-off height {st.p[2]:.1f} m")
 
-    def _climbed(self, h: float) -> bool:
+    def _climbed(self, h: float, flight: Flight) -> bool:
+        """At the take-off height and at rest, or flying on in the first plan the climb handed over to (which
+        starts at the climb's end: the vehicle need not come to rest, nor stay at the take-off height)."""
+        flown = flight.replan.flown
+        if flown is not None and self._clock.now() >= flown.start_s:
+            return True
         s = self._view.measured_state()
         return s is not None and s.p[2] >= h - 0.7 and float(np.linalg.norm(s.v)) < 1.0
 

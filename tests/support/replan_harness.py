@@ -97,12 +97,12 @@ def spline_source(tr: Trajectory) -> SplineSource:
 
 
 class ReplanHarness:
-    def __init__(self, mission: Mission = MISSION, *, t0_s: float = 10.0) -> None:
+    def __init__(self, mission: Mission = MISSION, *, t0_s: float = 10.0, phase: Phase = Phase.TRANSIT) -> None:
         self.mission = mission
         self.clock = FakeClock(t0_s)
         self.control = FlightControl(EventLog(self.clock.now))
-        for phase in (Phase.PREFLIGHT, Phase.TAKEOFF, Phase.TRANSIT):
-            self.control.enter(phase)
+        for step in (Phase.PREFLIGHT, Phase.TAKEOFF, Phase.TRANSIT)[: 2 if phase is Phase.TAKEOFF else 3]:
+            self.control.enter(step)
         self.control.authority = Authority.IN_CONTROL
         self.measured: VehicleState | None = None
         self.streamer = FakeStreamer()

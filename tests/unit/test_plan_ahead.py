@@ -1,5 +1,6 @@
 """The first plan of a flight: the whole mission from the hover the climb ends in (``Replanner.plan_ahead``),
-which the replans then start warm from; and the replan loop that asks for it (fake clock, scripted planner)."""
+which the replans then start warm from; and the replan loop that asks for it (fake clock, scripted planner),
+after the climb or, for a setpoint climb, during it."""
 
 from __future__ import annotations
 
@@ -12,9 +13,14 @@ import pytest
 import companion.planning.pipeline.run as run_module
 from bench.oracle import flown_mission, plan_transit_s
 from companion.motion import mission_jammers_at
+from companion.planning.bspline import UniformBSpline
 from companion.planning.replanner import Replanner
 from companion.planning.types import InitialPath, JammerEstimate, PlanResult, VehicleState
-from companion.runtime.replan_loop import AHEAD_LEAD_FACTOR
+from companion.runtime.climb import CLIMB_V_MPS, vertical_spline
+from companion.runtime.control import Authority
+from companion.runtime.phases import Phase
+from companion.runtime.replan_loop import AHEAD_CLIMB_SHARE, AHEAD_LEAD_FACTOR
+from companion.runtime.sources import SplineSource
 from tests.support.replan_harness import ReplanHarness, jerk_plan, plan_result, spline_source
 from uavdc.mission import Mission, load_mission
 
@@ -152,6 +158,72 @@ async def test_a_first_plan_too_late_to_join_the_hold_is_forgotten_and_asked_for
     h.worker.plans.append(lambda st: plan_result(jerk_plan(st, np.zeros((20, 3)))))
     await h.loop.replan_once()
     assert h.worker.forgets[-1] is False and len(h.worker.ahead) == 2  # adopted: nothing to forget
+
+
+def _climb(h: ReplanHarness, height_m: float) -> UniformBSpline:
+    ground = VehicleState.at_rest([0.0, 0.0, 0.0], t_s=h.clock.t)
+    climb = vertical_spline(ground, height_m, CLIMB_V_MPS, h.mission.vehicle.a_max_mps2)
+    h.measured = ground
+    h.streamer.set_source(SplineSource(climb, near_ground_ok=True))
+    h.loop.expect_climb(climb)
+    return climb
+
+
+async def test_the_first_plan_of_a_setpoint_climb_is_asked_during_it_and_starts_where_it_ends() -> None:
+    h = ReplanHarness(t0_s=10.0, phase=Phase.TAKEOFF)
+    h.clock.rate = 5.0  # a sped-up simulation: the hover's budget is AHEAD_LEAD_MAX_S of vehicle time at most
+    climb = _climb(h, 30.0)
+    due = h.loop.climb_timing(climb.t0_s, climb.t_end_s)
+    climb_s = climb.t_end_s - climb.t0_s
+    # Asked no earlier than AHEAD_CLIMB_SHARE into the climb, to start at its end: the rest of the climb is the
+    # budget's lead, longer than the hover's own (which would cost that lead in hovering).
+    assert due.ask_s >= climb.t0_s + AHEAD_CLIMB_SHARE * climb_s - 1e-9
+    assert due.start_s == pytest.approx(climb.t_end_s)
+    assert due.budget_ms > h.loop.first_budget_ms()
+    assert due.start_s - due.ask_s == pytest.approx(AHEAD_LEAD_FACTOR * due.budget_ms / 1e3 * h.clock.rate)
+    cruise = np.zeros((20, 3))
+    cruise[0, 0] = 1.0
+    h.worker.plans.append(lambda st: plan_result(jerk_plan(st, cruise)))
+    h.clock.t = due.ask_s
+    assert await h.loop.climb_ahead(due)
+    (start,) = h.worker.ahead
+    assert start.t_s == pytest.approx(climb.t_end_s)
+    np.testing.assert_allclose(start.p, climb.evaluate(climb.t_end_s)[0], atol=1e-9)
+    assert not np.any(start.v) and not np.any(start.a)
+    # The climb is flown to its end, then the plan: no jump in position, velocity or acceleration at the switch.
+    src = h.streamer.source
+    assert src is not None
+    for t in (due.ask_s, climb.t_end_s - 0.5):
+        np.testing.assert_allclose(src.at(t)[0], climb.evaluate(t)[0], atol=1e-9)
+    before, after = src.at(climb.t_end_s - 1e-6), src.at(climb.t_end_s + 1e-6)
+    for x, y in zip(before, after, strict=True):
+        np.testing.assert_allclose(x, y, atol=1e-4)
+    assert src.at(climb.t_end_s + 3.0)[1][0] > 0.0  # and on in the plan
+    assert h.loop.climb_ahead_due() is None  # asked once: nothing more is due while the climb goes on
+
+
+async def test_a_short_climb_starts_its_first_plan_as_late_as_the_hovers_budget_needs() -> None:
+    h = ReplanHarness(t0_s=10.0, phase=Phase.TAKEOFF)
+    h.clock.rate = 5.0
+    climb = _climb(h, 3.0)
+    due = h.loop.climb_timing(climb.t0_s, climb.t_end_s)
+    assert due.budget_ms == pytest.approx(h.loop.first_budget_ms())
+    assert due.start_s > climb.t_end_s
+    assert due.ask_s == pytest.approx(climb.t0_s + AHEAD_CLIMB_SHARE * (climb.t_end_s - climb.t0_s))
+
+
+async def test_no_first_plan_is_asked_of_a_climb_out_of_our_hands_or_after_a_plan() -> None:
+    h = ReplanHarness(t0_s=10.0, phase=Phase.TAKEOFF)
+    _climb(h, 30.0)
+    assert h.loop.climb_ahead_due() is not None
+    h.control.authority = Authority.PILOT
+    assert h.loop.climb_ahead_due() is None  # the pilot took the climb over
+    h.control.authority = Authority.IN_CONTROL
+    h.loop.expect_climb(None)
+    assert h.loop.climb_ahead_due() is None  # the climb is over: the hover after it asks (replan_once)
+    moving = ReplanHarness(t0_s=10.0)  # replanning already (TRANSIT): a climb spline asks nothing more
+    _climb(moving, 30.0)
+    assert moving.loop.climb_ahead_due() is None
 
 
 def test_forget_newest_drops_the_plan_that_was_not_flown() -> None:
