@@ -27,7 +27,9 @@ Algorithm 5 (docs/paper-corrections.md, Algorithm 5): while ‖p − goal‖ > �
   twice that ahead; the replans start warm from it and keep its timing. A climb flown as a setpoint
   spline (:meth:`ReplanLoop.expect_climb`) ends at rest exactly where and when its spline says: the
   first plan is then asked during the climb, to start at its end (:meth:`ReplanLoop.climb_ahead`), so
-  the vehicle does not hover for it and the plan has the time the climb leaves.
+  the vehicle does not hover for it and the plan has the time the climb leaves. When an SN that the
+  flown plan left out (no corridor then) is taken back, the next plan is the whole mission again, from
+  the reference a first plan's lead ahead, so the flight does not keep a timing made without it.
 * **Plan age.** The loop knows when it last adopted a plan; no adopted replan for
   :attr:`ReplanLoop.stall_after_s` while replanning is allowed is an event, and so is the
   first adoption after it.
@@ -108,6 +110,7 @@ AHEAD_AT_REST_MPS = 1.0  # as the climb counts as done (Sequencer._climbed)
 # (the jammer estimate improves with every bearing the climb brings), with at least the hover's budget.
 AHEAD_CLIMB_SHARE = 0.5
 AHEAD_TRIES = 2  # a first plan that came back too late to join the hold is asked for once more
+AHEAD_RETURNS = 3  # an SN taken back asks the whole mission again (from the moving reference), this often at most
 # A plan's last state counts as at rest below these (m/s, m/s²): its spline then ends in a verified hold.
 AT_REST = (1e-3, 1e-3)
 
@@ -171,6 +174,8 @@ class ReplanLoop:
         self._ahead_asked = 0  # times the first plan was asked for (again when the first was not flown)
         self._unflown = False  # the last feasible plan was not adopted: the planner must not warm-start from it
         self._climb: UniformBSpline | None = None  # the setpoint climb being flown, until its first plan is asked
+        self._ahead_again = False  # an SN the flown plan left out is back: the next plan is the whole mission
+        self._returns = 0  # SNs taken back so far (each asks the whole mission again, AHEAD_RETURNS at most)
         veh = mission.vehicle
         self.limits = BlendLimits.of(veh.a_max_mps2, mission.planner.slot_s, veh.safe_distance_m)
         self.stall_after_s = max(STALL_AFTER_S, 3.0 / mission.planner.replan_hz)
@@ -399,7 +404,8 @@ class ReplanLoop:
     async def replan_once(self) -> bool:
         """One receding-horizon step; True when a new valid trajectory was adopted."""
         # The first plan, from the hover the climb ended in: the whole mission (see the module docstring).
-        ahead = self.flown is None and self._ahead_asked < AHEAD_TRIES and self._holding()
+        ahead = (self.flown is None and self._ahead_asked < AHEAD_TRIES and self._holding()) or self._ahead_again
+        self._ahead_again = False
         lead = self.first_lead_s() if ahead else self.replan_lead_s()
         if self.flown is not None:
             # Never from before the flown plan's start (the first plan starts ahead): no warm start there.
@@ -436,6 +442,11 @@ class ReplanLoop:
         self.solve_ms.append(res.stats.ms)
         if self._sensors.note_corridors(res.corridors):
             self.request_now()  # the set of SNs to serve changed: plan again at once
+            if np.any((np.asarray(requested) <= 0.0) & (np.asarray(self._sensors.planner_bits()) > 0.0)):
+                # An SN is back: the plan flown was made without it (a bounded replan would keep that plan's
+                # timing, the guide's), so the next plan is the whole mission again, compressed.
+                self._ahead_again = self._returns < AHEAD_RETURNS
+                self._returns += 1
         adopted = False
         if not res.feasible:
             self.replans_failed += 1

@@ -226,6 +226,52 @@ async def test_no_first_plan_is_asked_of_a_climb_out_of_our_hands_or_after_a_pla
     assert moving.loop.climb_ahead_due() is None
 
 
+class _ReturningSensor:
+    """One SN without a corridor until ``back`` is set: then the next replan's corridors bring it back."""
+
+    def __init__(self) -> None:
+        self.back = False
+        self.served = False
+
+    def planner_bits(self) -> np.ndarray:
+        return np.array([2e5 if self.served else 0.0])
+
+    def bits_remaining(self) -> np.ndarray:
+        return np.array([2e5])
+
+    def note_corridors(self, corridors: object) -> bool:
+        if self.back and not self.served:
+            self.served = True
+            return True
+        return False
+
+
+async def test_an_sn_taken_back_asks_the_whole_mission_again_from_the_moving_reference() -> None:
+    h = ReplanHarness(t0_s=10.0)
+    sensor = _ReturningSensor()
+    h.loop._sensors = sensor  # type: ignore[assignment]
+    start = VehicleState(t_s=10.0, p=np.array([0.0, 0.0, 30.0]), v=np.array([8.0, 0.0, 0.0]), a=np.zeros(3))
+    h.measured = start
+    h.streamer.set_source(spline_source(jerk_plan(start, np.zeros((30, 3)))))
+    for _ in range(3):
+        h.worker.plans.append(lambda st: plan_result(jerk_plan(st, np.zeros((20, 3)))))
+    assert await h.loop.replan_once()  # flying a plan made without the SN
+    assert h.worker.ahead == []
+    sensor.back = True
+    h.clock.t = 11.0
+    assert await h.loop.replan_once()  # its corridors bring the SN back
+    assert h.worker.ahead == [] and sensor.served
+    h.clock.t = 12.0
+    assert await h.loop.replan_once()
+    (ahead,) = h.worker.ahead  # the whole mission again, with the SN
+    assert math.isclose(ahead.t_s - 12.0, h.loop.first_lead_s(), rel_tol=1e-9)
+    assert float(np.linalg.norm(ahead.v)) > 1.0  # from the moving reference, not from a hover
+    h.worker.plans.append(lambda st: plan_result(jerk_plan(st, np.zeros((20, 3)))))
+    h.clock.t = 13.0
+    await h.loop.replan_once()
+    assert len(h.worker.ahead) == 1  # once: the next is a replan again
+
+
 def test_forget_newest_drops_the_plan_that_was_not_flown() -> None:
     m = _mission("paper-no-jamming")
     planner = Replanner(m)
