@@ -73,7 +73,7 @@ SWEEP_CAP_SLOTS = 40
 # slots), and its cost and its plan's length grow with it (bench.data_volume, one SN next to a
 # static jammer: 1 Mbit planned 127 s long in 0.75 s, 2 Mbit 429 s long in 7 s, against bounds of
 # 54 s and 81 s); the sweep's guide sizes the dwell by the exact rate. Below it, the whole-horizon
-# plan with its horizon compression is the faster mission (paper-static-jamming: 38 s against 49 s).
+# plan with its horizon compression is the faster mission (paper-static-jamming: 34 s against 55 s).
 SWEEP_ABOVE_SLOTS = 3 * SWEEP_CAP_SLOTS
 # A swept plan of at most this many slots is polished whole at the end (the condensed QP's cost grows
 # with the cube of the slots: multi-sensor's 142 slots take about 0.1 s; the long dwells keep their windows).
