@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Coroutine, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -174,15 +174,37 @@ def _run_with_ground(args: argparse.Namespace, config: Any, mission: Any) -> int
     from companion.runtime.supervisor import serve_ground
 
     settings = settings_from_args(args, vehicle=str(args.system))
-    try:
-        records = asyncio.run(serve_ground(config, settings, mission=mission))
-    except KeyboardInterrupt:
-        if mission is not None:
-            raise
-        return 0  # serving missions ends on the operator's Ctrl-C
+    if mission is None:
+        asyncio.run(_serve_until_stopped(serve_ground(config, settings)))
+        return 0  # serving missions ends on the operator's Ctrl-C or the service manager's SIGTERM
+    records = asyncio.run(serve_ground(config, settings, mission=mission))
     for r in records:
         _print_outcome(r.mission, r.outcome, r.summary, r.out_dir)
     return 0 if all(r.outcome.completed for r in records) else 1
+
+
+async def _serve_until_stopped(serving: Coroutine[Any, Any, object]) -> None:
+    """Serve until SIGINT or SIGTERM, then shut down cleanly (the ground hears the vehicle go offline).
+
+    Both are handled on the loop rather than left to Python's default: a process started in the
+    background inherits SIGINT ignored (and would never stop on it), and SIGTERM is how a service
+    manager stops a companion computer's service.
+    """
+    import asyncio
+    import contextlib
+    import signal
+
+    loop = asyncio.get_running_loop()
+    task = asyncio.ensure_future(serving)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError):
+            loop.add_signal_handler(sig, task.cancel)
+    try:
+        await task
+    except asyncio.CancelledError:
+        me = asyncio.current_task()
+        if not task.cancelled() or (me is not None and me.cancelling()):
+            raise  # not our signal: cancelled from outside
 
 
 def _print_outcome(name: str, outcome: Any, summary: dict[str, Any] | None, out: Path | None) -> None:

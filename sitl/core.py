@@ -80,6 +80,10 @@ class _PayloadHeartbeat:
     next_t: float = 0.0
 
 
+def _no_gps_offset() -> FloatArray:
+    return np.zeros(3)
+
+
 def _vec(x: float, y: float, z: float) -> tuple[float, float, float]:
     return (float(x), float(y), float(z))
 
@@ -134,7 +138,10 @@ class SimCore:
         self.vehicle_frame = LocalFrame(self.spawn)
         self._ned_to_mission_affine()
         self.wind_ned = mission_to_ned(sim.wind_mps if sim is not None else (0.0, 0.0, 0.0))
-        self.gps_offset_xyh = np.zeros(3)  # set by the fault layer during a GPS glitch
+        # The fault layer's GPS-glitch offset (mission x, y, h) at the current simulated time. A function, read at
+        # every report, because one wall tick may advance many physics steps: a value sampled per tick would let a
+        # stalled host skip a glitch the autopilot would have seen.
+        self.gps_offset_source: Callable[[], FloatArray] = _no_gps_offset
         self.battery_pct = 100.0
         self.telemetry = Telemetry(self)
         t = self.telemetry
@@ -220,8 +227,9 @@ class SimCore:
     def reported_ned(self) -> FloatArray:
         """What the autopilot reports: truth + GPS glitch offset + optional noise."""
         p = self.ap.body.position_ned.copy()
-        if np.any(self.gps_offset_xyh):
-            p = p + self._rot.T @ mission_to_ned(self.gps_offset_xyh)
+        offset_xyh = self.gps_offset_source()
+        if np.any(offset_xyh):
+            p = p + self._rot.T @ mission_to_ned(offset_xyh)
         if self.position_noise_m > 0:
             p = p + self._noise_rng.normal(0.0, self.position_noise_m, 3)
         return p

@@ -108,6 +108,7 @@ class Sitl:
         )
         fault_cfg = faults if faults is not None else (mission.sim.faults if mission.sim is not None else Faults())
         self.faults = FaultInjector(fault_cfg, np.random.default_rng(self.core.fault_seed), lambda: self.core.t_s)
+        self.core.gps_offset_source = self.faults.gps_offset_xyh
         self.counters: dict[str, int] = self.core.counters
         # Fixed peers get telemetry without sending first (like PX4 SITL's stream to a GCS on 14550).
         self.peers: list[Address] = list(peers or [])
@@ -243,7 +244,6 @@ class Sitl:
             now = self.clock.now_s()
             self._deliver_inbox(now)
             self._send(core.advance_to(now))
-            core.gps_offset_xyh = self.faults.gps_offset_xyh()
             if isinstance(self.clock, VirtualClock):
                 await self.clock.sleep_until(core.t_s + core.dt_s)
             else:

@@ -18,6 +18,7 @@ share one.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import time
 import uuid
@@ -164,8 +165,9 @@ class Campaign:
         # A flight flown again goes before the ones not flown yet, so its row is not the campaign's last.
         again = bool(errors) or job.key in self._flown
         self._flown.add(job.key)
-        fut = self._client.submit(run_task, task, self._fly, key=f"flight-{uuid.uuid4().hex[:8]}-{job.key}",
-                                  pure=False, retries=0, priority=1 if again else 0)
+        attempt = uuid.uuid4().hex[:8]
+        fut = self._client.submit(run_task, dataclasses.replace(task, attempt=attempt), self._fly,
+                                  key=f"flight-{attempt}-{job.key}", pure=False, retries=0, priority=1 if again else 0)
         pending[fut] = _Pending(job, task, time.monotonic(), errors)
         ended.add(fut)
 

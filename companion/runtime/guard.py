@@ -60,6 +60,18 @@ class SetpointGuard:
             pads=np.array([m.start[:2], m.goal[:2]], dtype=float),
         )
 
+    def hold_point(self, p: tuple[float, float, float], *, near_ground_ok: bool = False) -> tuple[float, float, float]:
+        """Where a guard stop at ``p`` holds: ``p`` with its height brought into [h_min, h_max].
+
+        A hold is the state every later plan starts from; held outside the band (which the height
+        tolerance lets a command reach), each of those plans is infeasible and the vehicle stays
+        there. Take-off and landing legs (``near_ground_ok``) keep their height.
+        """
+        x, y, h = p
+        if near_ground_ok or not math.isfinite(h):
+            return p
+        return (x, y, min(max(h, self.h_min_m), self.h_max_m))
+
     def violation(
         self,
         p: tuple[float, float, float],

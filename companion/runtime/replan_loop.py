@@ -50,6 +50,7 @@ from companion.planning.budget import DEFAULT_BUDGET_MS
 from companion.planning.types import PlanResult, Trajectory, VehicleState
 from companion.runtime.clock import VehicleClock
 from companion.runtime.control import FlightControl
+from companion.runtime.guard import HEIGHT_TOLERANCE_M
 from companion.runtime.jammers import JammerService
 from companion.runtime.phases import Phase
 from companion.runtime.planner_log import PlannerLog
@@ -66,6 +67,7 @@ from companion.runtime.sources import (
     Unblendable,
     active_offset,
     blend_duration_s,
+    height_range_m,
     offsets_between,
     reference_at,
     stop_duration_s,
@@ -396,10 +398,14 @@ class ReplanLoop:
         return meas, age if 0.0 <= age <= MEASURED_AGE_MAX_S else 0.0
 
     def _within_limits(self, st: VehicleState) -> VehicleState:
-        """``st`` with |v| <= v_max and |a| <= a_max (the exact check verifies the start slot too); the
-        blend absorbs the difference from the command."""
+        """``st`` with |v| <= v_max, |a| <= a_max and h in [h_min, h_max] (26f): the exact check verifies the start
+        slot too, and the planner cannot move it, so a start outside would make every replan infeasible (a command
+        within the guard's height tolerance under h_min, a vehicle that sank during a fall-back). The blend
+        absorbs the difference from the command."""
         veh = self._mission.vehicle
-        return VehicleState(t_s=st.t_s, p=st.p, v=_capped(st.v, veh.v_max_mps), a=_capped(st.a, veh.a_max_mps2))
+        p = np.array(st.p, dtype=float)
+        p[2] = min(max(float(p[2]), veh.h_min_m), veh.h_max_m)
+        return VehicleState(t_s=st.t_s, p=p, v=_capped(st.v, veh.v_max_mps), a=_capped(st.a, veh.a_max_mps2))
 
     async def replan_once(self) -> bool:
         """One receding-horizon step; True when a new valid trajectory was adopted."""
@@ -542,6 +548,15 @@ class ReplanLoop:
             nxt = BlendSource.between(old, flown, switch, duration) if duration > 0.0 else flown
         if duration > 0.0 and stop_start is not None and switch + duration > stop_start:
             return _Refused(f"a blend of {duration:.1f} s would run into the verified stop")
+        if duration > 0.0:
+            # Both plans keep (26f), their blend need not (an offset downwards over a plan descending to h_min). Out of
+            # the band the guard would stop the command there; the command being flown stays instead.
+            veh = self._mission.vehicle
+            low, high = height_range_m(nxt, switch, switch + duration)
+            if low < veh.h_min_m - HEIGHT_TOLERANCE_M or high > veh.h_max_m + HEIGHT_TOLERANCE_M:
+                worst = low if low < veh.h_min_m else high
+                return _Refused(f"a blend of {duration:.1f} s would take the command to {worst:.1f} m, out of the "
+                                f"height band [{veh.h_min_m:g}, {veh.h_max_m:g}] m")
         return HandoverSource.between(old, nxt, switch, now), duration
 
 

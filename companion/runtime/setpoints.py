@@ -185,6 +185,8 @@ class SetpointStreamer:
         # Hold the last point that passed the guard, so the vehicle stops rather than flies on.
         ground_ok = self.source.near_ground_ok if self.source is not None else False
         point = hold_at if hold_at is not None else (last.p if last is not None else None)
+        if point is not None:
+            point = self._guard.hold_point(point, near_ground_ok=ground_ok)
         self.source = HoldSource(point, near_ground_ok=ground_ok) if point is not None else None
         if self._on_guard is not None:
             self._on_guard(reason)

@@ -67,6 +67,7 @@ __all__ = [
     "Vec3",
     "active_offset",
     "blend_duration_s",
+    "height_range_m",
     "offsets_between",
     "reference_at",
     "stop_duration_s",
@@ -302,6 +303,15 @@ class BlendSource:
             return p, v, a
         ep, ev, ea = self.offset.at(t_s)
         return _add(p, ep), _add(v, ev), _add(a, ea)
+
+
+def height_range_m(source: SetpointSource, t0_s: float, t1_s: float, step_s: float = 0.05) -> tuple[float, float]:
+    """The lowest and highest height ``source`` commands over [t0, t1], sampled every ``step_s`` (both ends
+    included): a blend is verified against the height band this way, since its offset, unlike either plan, is
+    not bounded by h_min and h_max."""
+    n = max(2, math.ceil((t1_s - t0_s) / step_s) + 1)
+    hs = [source.at(t0_s + (t1_s - t0_s) * i / (n - 1))[0][2] for i in range(n)]
+    return min(hs), max(hs)
 
 
 def offsets_between(old: SetpointSource, new: SetpointSource, t_s: float) -> tuple[Vec3, Vec3, Vec3]:

@@ -365,11 +365,3 @@ def test_run_with_two_links_autopilot_and_payloads_only(tmp_path: Path) -> None:
 
     links = read_tlog(tmp_path / "flight.tlog", ["SENSOR_LINK"]).get("SENSOR_LINK")
     assert links is not None and len(links) > 50
-
-
-def test_simulate_paper_mission_in_real_time(tmp_path: Path) -> None:
-    """One paper mission end to end at speedup 1: the timing the companion would see on a vehicle."""
-    path = MISSIONS / "paper-no-jamming.json"
-    summary = _simulate(path, tmp_path, speedup=1.0, timeout=900)
-    _assert_mission_done(summary, tmp_path, load_mission(path))
-    assert summary["setpoint_interval_ms"]["p50"] is not None

@@ -325,13 +325,22 @@ async def test_cli_simulate_with_mqtt(broker: Broker, tmp_path: Path) -> None:  
     assert {"TAKEOFF", "LAND"} <= {s["phase"] for s in obs.of("status")}
 
 
-async def test_cli_run_with_mqtt_waits_for_a_mission(broker: Broker, tmp_path: Path) -> None:  # noqa: F811
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["sigint-inherited-ignored", "sigterm"])
+async def test_cli_run_with_mqtt_waits_for_a_mission(broker: Broker, tmp_path: Path,  # noqa: F811
+                                                     stop: signal.Signals) -> None:
     """``companion run --mqtt`` without ``--mission``: idle on the ground link (vehicle id = the system id),
-    accepts a mission, ends cleanly on Ctrl-C."""
+    accepts a mission, ends cleanly on Ctrl-C or on a service manager's SIGTERM.
+
+    Started with SIGINT ignored, as a shell starts a background job (and as it was under some CI runners):
+    Python then leaves SIGINT ignored, and a companion relying on KeyboardInterrupt never stopped."""
+
+    def background_job() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
     async with observing(broker, "ground-6", Topics("3")) as obs:
         proc = await asyncio.create_subprocess_exec(
             *_companion("run", "--connect", "udpout:127.0.0.1:9", "--mqtt", broker.url, "--system", "3"),
-            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, preexec_fn=background_job)
         try:
             await obs.until(lambda: any(s["state"] == "idle" for s in obs.of("status")), timeout_s=20)
             code, ack = await upload(MqttSettings.from_cli(broker.url, vehicle="3", env={}), MISSION, timeout_s=10)
@@ -339,7 +348,7 @@ async def test_cli_run_with_mqtt_waits_for_a_mission(broker: Broker, tmp_path: P
             await obs.until(lambda: any(s["state"] == "ready" and s["mission"] == "paper-no-jamming"
                                         for s in obs.of("status")), timeout_s=10)
         finally:
-            proc.send_signal(signal.SIGINT)
+            proc.send_signal(stop)
             _, stderr = await asyncio.wait_for(proc.communicate(), 20)
         await obs.until(lambda: obs.of("online")[-1] == {"online": False}, timeout_s=10)
     assert proc.returncode == 0, stderr.decode()[-3000:]

@@ -1,5 +1,7 @@
 """Speed-up honesty: one mission flown at speedup 1 and at speedup 10; the summaries' times agree with the record.
 
+The speedup-1 flight is also the suite's one real-time mission end to end (all data, landed at the goal).
+
 The record's tlog stamps are wall time and the autopilot's ``time_boot_ms`` vehicle time, which
 at speedup 10 run about 10x apart (and by a varying factor when the simulation falls behind on a
 loaded machine). The summary must give vehicle times at any speed-up. Each flight's
@@ -52,6 +54,7 @@ class FromTlog:
     landing: Bracket | None  # the autopilot's landed state first LANDING: its own descent begins
     goal_s: float | None  # time_boot_ms of the first GLOBAL_POSITION_INT within 5 m of the goal after take-off
     last_s: float  # time_boot_ms of the last GLOBAL_POSITION_INT
+    last_xy: tuple[float, float]  # where the last GLOBAL_POSITION_INT puts the vehicle (mission x, y)
 
 
 def _from_tlog(path: Path, mission: Mission) -> FromTlog:
@@ -65,6 +68,7 @@ def _from_tlog(path: Path, mission: Mission) -> FromTlog:
     takeoff_after: float | None = None
     goal_s: float | None = None
     last_gpi_s = math.nan
+    last_xy = (math.nan, math.nan)
     while (msg := conn.recv_match(blocking=False)) is not None:
         kind = msg.get_type()
         if kind in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT") and msg.get_srcComponent() == 1:
@@ -75,10 +79,11 @@ def _from_tlog(path: Path, mission: Mission) -> FromTlog:
             last_pos_s = t
             if kind == "GLOBAL_POSITION_INT":
                 last_gpi_s = t
-            if kind == "GLOBAL_POSITION_INT" and takeoff_after is not None and goal_s is None:
                 p = home.mission_from_geodetic(Geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3))
-                if math.dist(p, mission.goal) <= GOAL_TOLERANCE_M:
-                    goal_s = t
+                last_xy = (float(p[0]), float(p[1]))
+            if kind == "GLOBAL_POSITION_INT" and takeoff_after is not None and goal_s is None \
+                    and math.dist(p, mission.goal) <= GOAL_TOLERANCE_M:
+                goal_s = t
         elif kind == "EXTENDED_SYS_STATE" and msg.landed_state != MAV_LANDED_STATE_UNDEFINED and last_pos_s is not None:
             if msg.landed_state == MAV_LANDED_STATE_LANDING and "landing" not in edges:
                 edges["landing"] = [last_pos_s]
@@ -97,7 +102,7 @@ def _from_tlog(path: Path, mission: Mission) -> FromTlog:
     def bracket(name: str) -> Bracket | None:
         return Bracket(*edges[name]) if len(edges.get(name, [])) == 2 else None
 
-    return FromTlog(Bracket(*edges["takeoff"]), bracket("touchdown"), bracket("landing"), goal_s, last_gpi_s)
+    return FromTlog(Bracket(*edges["takeoff"]), bracket("touchdown"), bracket("landing"), goal_s, last_gpi_s, last_xy)
 
 
 def _simulate(out: Path, speedup: float) -> tuple[dict[str, Any], str]:
@@ -140,6 +145,13 @@ def test_summary_times_agree_with_the_record_at_speedup_1_and_10(tmp_path: Path)
         runs[k], records[k] = summary, rec
     for k, s in runs.items():
         assert s["completed"] is True, (k, verdicts[k], [e for e in s.get("events", []) if e["kind"] != "sensor"])
+    # The real-time flight is the timing the companion would see on a vehicle: it collects every bit,
+    # keeps its clearance and lands at the goal (where the tlog, not the summary, says it ended).
+    real = runs[1.0]
+    assert all(sn["bits_collected"] >= sn["bits_required"] for sn in real["sensors"]), real["sensors"]
+    assert real["min_clearance_m"] is None or real["min_clearance_m"] >= 0.0
+    assert math.dist(records[1.0].last_xy, mission.goal[:2]) <= 3.0, records[1.0].last_xy
+    assert real["setpoint_interval_ms"]["p50"] is not None
     # From its landed state turning LANDING to touch-down the autopilot flies alone: it descends
     # 30 m at its landing speed, which the SITL flies in vehicle time, the same at any speed-up.
     # Both ends are EXTENDED_SYS_STATE samples, 0.5 s apart: up to 1 s between two flights from the

@@ -28,7 +28,11 @@ from sitl.server import Sitl
 
 pytestmark = pytest.mark.timeout(180)
 
-SPEEDUP = 5.0  # MAVSDK resends offboard setpoints at 20 Hz wall: 4 Hz simulated, well inside COM_OF_LOSS_T
+SPEEDUP = 5.0
+# MAVSDK resends offboard setpoints at 20 Hz of wall time. At 5x that is 4 Hz simulated, and a 0.2 s stall of a busy
+# test machine is already COM_OF_LOSS_T (1 s) without a setpoint: PX4's offboard-loss failsafe, as the firmware would
+# do it, but not MAVSDK's flow under test. At 2x a stall may last 0.5 s.
+OFFBOARD_SPEEDUP = 2.0
 
 
 @asynccontextmanager
@@ -52,7 +56,7 @@ async def _first(stream: Any, pred: Any, timeout_s: float) -> Any:
 
 
 async def test_mavsdk_offboard_position_flow_and_action_takeoff_land_px4(start_sitl) -> None:  # type: ignore[no-untyped-def]
-    sitl: Sitl = await start_sitl(speedup=SPEEDUP)
+    sitl: Sitl = await start_sitl(speedup=OFFBOARD_SPEEDUP)
     async with _system(sitl) as system:
         telemetry, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
         await _first(telemetry.subscribe_health(), lambda h: h.is_global_position_ok and h.is_local_position_ok

@@ -224,3 +224,20 @@ def test_soak_rows_are_built_on_the_worker_and_a_lost_flight_is_no_verdict(clien
     assert by_seed[1]["failure"] == TaskFailure.TASK_ERROR
     doc = soak_table(rows, speedup=SPEEDUP)
     assert doc["verdicts"].get("error") == 1  # not "unsafe": the cluster, not the companion, lost it
+
+
+def test_a_task_the_scheduler_runs_again_after_its_worker_died_is_not_flown_twice(tmp_path: Path) -> None:
+    """Dask recomputes a finished task whose result was lost with its worker; the flight must not be repeated
+    (it would cost a flight and overwrite the record the row was made from). A new submission flies again."""
+    from bench.campaign.task import FlightTask, run_task
+
+    task = FlightTask(key="once", mission_json=MISSION.model_dump_json(), out=str(tmp_path / "once"), speedup=SPEEDUP,
+                      autopilot="px4", setpoint_hz=50.0, meta={"behaviour": "ok"})
+    first = dataclasses.replace(task, attempt="a1")
+    row = run_task(first, fake_fly)
+    again = run_task(first, fake_fly)  # the same submission, recomputed
+    assert again["summary"] == row["summary"] and again["out"] == row["out"]
+    flown = Path(row["out"]) / "flown"
+    assert flown.read_text().count("\n") == 1
+    run_task(dataclasses.replace(task, attempt="a2"), fake_fly)  # flown again on purpose
+    assert flown.read_text().count("\n") == 2

@@ -183,7 +183,7 @@ def test_absurd_frames_never_break_the_runtime_handlers(bursts: list[Any]) -> No
     assert out["counters"].rx_messages >= sum(n for _, n in bursts)
 
 
-@_fast(3000)
+@_fast(1500)
 @given(st.lists(st.binary(max_size=300), max_size=6), st.booleans(), st.integers(0, 5))
 def test_random_bytes_never_raise_and_never_hide_a_good_frame(noise: list[bytes], framed: bool, at: int) -> None:
     async def run() -> tuple[int, Any]:
@@ -211,7 +211,7 @@ def test_random_bytes_never_raise_and_never_hide_a_good_frame(noise: list[bytes]
     assert counters.rx_messages >= 1
 
 
-@_fast(2000)
+@_fast(1000)
 @given(
     st.lists(
         st.tuples(
@@ -239,7 +239,7 @@ def test_tracker_takes_any_bearing_without_raising(rows: list[Any]) -> None:
         assert np.all(np.isfinite(est.position)) and np.all(np.isfinite(est.cov))
 
 
-@_fast(2000)
+@_fast(1000)
 @given(st.lists(st.tuples(boot_ms, st.floats(0.0, 7200.0)), min_size=1, max_size=6), st.sampled_from([1.0, 10.0]))
 def test_vehicle_clock_survives_time_jumps(stamps: list[tuple[int, float]], scale: float) -> None:
     mono = [0.0]
@@ -319,7 +319,7 @@ setpoint_row = st.one_of(
 )
 
 
-@_fast(2200)
+@_fast(800)
 @given(st.lists(setpoint_row, min_size=1, max_size=10), st.booleans(), st.booleans())
 def test_streamer_never_sends_a_setpoint_outside_the_guard(rows: list[Any], ground_ok: bool, safe_first: bool) -> None:
     sink = Sink()

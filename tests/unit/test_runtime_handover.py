@@ -322,3 +322,48 @@ async def test_after_a_guard_stop_the_next_plan_starts_from_the_held_state() -> 
     ts, states = _stream(HandoverSource(HoldSource((100.0, 5.0, 30.0)), src, start.t_s), 12.0, start.t_s + 15.0)
     assert float(np.max(_step_m(ts, states))) < 0.01
     assert np.allclose(states[-1, 0], [110.0, 5.0, 30.0], atol=1e-6)
+
+
+@pytest.mark.parametrize("where", ["commanded", "measured"])
+async def test_a_replan_never_starts_outside_the_height_band(where: str) -> None:
+    """Every slot of a plan, its start too, must lie in [h_min, h_max] (26f), and the start is the one slot the
+    planner cannot move: asked from a command a little under h_min (the guard's tolerance) or from a vehicle
+    well under it (after a fall-back), every replan was infeasible for the rest of the flight. The start is
+    brought into the band; the blend from the command covers the difference."""
+    h = ReplanHarness()
+    h_min = MISSION.vehicle.h_min_m
+    low = h_min - 0.14
+    start = VehicleState(t_s=0.0, p=np.array([0.0, 0.0, low]), v=np.array([10.0, 0.0, 0.0]), a=np.zeros(3))
+    h.streamer.source = spline_source(jerk_plan(start, np.zeros((40, 3))))
+    here = h.streamer.source.at(10.0)[0]
+    vehicle = (here[0], here[1], low) if where == "commanded" else (here[0] - 2.0 * REANCHOR_ERROR_M, here[1], 7.0)
+    h.measured = VehicleState(t_s=10.0, p=np.array(vehicle), v=np.array([10.0, 0.0, 0.0]), a=np.zeros(3))
+    h.worker.plans.append(lambda s: plan_result(jerk_plan(s, np.zeros((20, 3)))))
+    await h.loop.replan_once()
+    (asked,) = h.worker.starts
+    assert asked.p[2] == pytest.approx(h_min)
+    assert ("tracking error" in " ".join(h.events())) is (where == "measured")
+
+
+async def test_a_blend_that_would_take_the_command_out_of_the_height_band_is_discarded() -> None:
+    """Both plans keep h >= h_min, but their blend need not: from a vehicle 6 m above a command at h_min, the new plan
+    descends to h_min while the offset (old − new, 6 m down at the switch) has not decayed yet. Adopted, the command
+    sank ~2 m under h_min, the guard stopped it there, and (held outside the band) the flight never went on."""
+    h = ReplanHarness()
+    h_min = MISSION.vehicle.h_min_m
+    cruise = VehicleState(t_s=0.0, p=np.array([0.0, 0.0, h_min + 0.1]), v=np.array([10.0, 0.0, 0.0]), a=np.zeros(3))
+    old = spline_source(jerk_plan(cruise, np.zeros((40, 3))))
+    h.streamer.source = old
+    here = old.at(10.0)[0]
+    h.measured = VehicleState(t_s=10.0, p=np.array([here[0], here[1], here[2] + 6.0]), v=np.array([10.0, 0.0, 0.0]),
+                              a=np.zeros(3))
+    down = np.zeros((20, 3))
+    down[:4, 2] = [-3.0, 3.0, 3.0, -3.0]  # 6 m down in 4 s, at rest vertically after it (a <= 3 m/s^2)
+
+    def plan(s: VehicleState):  # type: ignore[no-untyped-def]
+        return plan_result(jerk_plan(s, down))
+
+    h.worker.plans.append(plan)
+    assert await h.loop.replan_once() is False
+    assert h.streamer.source is old
+    assert any("height band" in e and "discarded" in e for e in h.events()), h.events()

@@ -86,6 +86,29 @@ async def test_guard_refusal_holds_last_safe_point() -> None:
     assert isinstance(s.source, HoldSource) and s.source.p == (200.0, 0.0, 30.0)
 
 
+async def test_a_guard_stop_below_h_min_holds_inside_the_height_band() -> None:
+    """A command that sinks below h_min (a blend under a late plan) is refused; the hold it ends in is lifted into
+    [h_min, h_max]. Held where it was (9.86 m for h_min 10 m, inside the guard's tolerance) every later replan
+    started outside the band and was infeasible: the vehicle hovered there until the flight timed out."""
+    clock = [0.0]
+    sender = MemorySender()
+    reasons: list[str] = []
+    s = _streamer(clock, _vehicle_frame(), sender)
+    s._on_guard = reasons.append
+    h_min = MISSION.vehicle.h_min_m
+    s.set_source(HoldSource((200.0, 0.0, h_min - 0.14)))  # passes: within the guard's height tolerance
+    s.enabled = True
+    await s._tick(0.0)
+    assert s.refused == 0 and s.commanded is not None
+    s.set_source(HoldSource((200.5, 0.0, h_min - 0.3)))  # sinks on: refused
+    await s._tick(0.02)
+    assert reasons and "below h_min" in reasons[0]
+    assert isinstance(s.source, HoldSource)
+    assert s.source.p[:2] == (200.0, 0.0) and s.source.p[2] == pytest.approx(h_min)
+    await s._tick(0.04)
+    assert -sender.sent[-1].z == pytest.approx(h_min, abs=0.5)  # NED z of the vehicle frame: h up
+
+
 async def test_disabled_streamer_sends_nothing() -> None:
     clock = [0.0]
     sender = MemorySender()

@@ -14,6 +14,7 @@ import pytest
 
 from sitl.ardupilot import ArduPilotAutopilot, GuidedSubMode
 from sitl.core import SimCore
+from sitl.faults import FaultInjector
 from sitl.flavours import (
     PX4_ALTCTL,
     PX4_AUTO_LAND,
@@ -26,7 +27,7 @@ from sitl.flavours import (
 from sitl.px4 import Px4Autopilot
 from tests.support.sitl_driver import MISSION_PATH, POS_ONLY, POS_VEL_ACC, VEL_ONLY, Driver
 from uavdc.dialect import uavdc as mavlink
-from uavdc.mission import load_mission, parse_mission
+from uavdc.mission import Faults, load_mission, parse_mission
 
 NAN = math.nan
 M = mavlink
@@ -481,3 +482,21 @@ def test_px4_int_params_travel_bytewise() -> None:
     assert pv.param_type == M.MAV_PARAM_TYPE_INT32
     assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 0
     assert isinstance(d.ap, Px4Autopilot)
+
+
+def test_gps_glitch_reaches_every_physics_step_even_when_the_loop_catches_up() -> None:
+    """A stalled host makes the server advance many steps at once; the glitch must still be reported inside
+    its own window (it is a function of simulated time, not of the wall tick that happens to sample it)."""
+    core = SimCore(load_mission(MISSION_PATH))
+    faults = FaultInjector(Faults.model_validate({"gps_glitch": {"start_s": 5.0, "duration_s": 1.0,
+                                                                  "offset_m": [0.0, 20.0, 0.0]}}),
+                           np.random.default_rng(0), lambda: core.t_s)
+    core.gps_offset_source = faults.gps_offset_xyh
+    out = core.advance_to(10.0)  # one call across the whole window, as after a 10 s stall
+    lp = [(o.msg.time_boot_ms / 1000.0, math.hypot(o.msg.x, o.msg.y)) for o in out
+          if o.msg.get_type() == "LOCAL_POSITION_NED"]
+    inside = [d for t, d in lp if 5.05 <= t < 5.95]
+    outside = [d for t, d in lp if t < 4.95 or t >= 6.05]
+    assert inside and outside
+    assert min(inside) > 19.0  # the offset rotated into the vehicle's NED frame keeps its 20 m length
+    assert max(outside) < 1e-6
