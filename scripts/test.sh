@@ -17,4 +17,16 @@ fi
 "$PY" -m pip install -q --disable-pip-version-check '.[test]'
 "$PY" -m ruff check .
 "$PY" -m mypy
-"$PY" -m pytest "$@"
+# With a selection (a path or -k) pytest runs just that. The whole suite runs in two parts: the unit tests
+# on both cores (pure computation, in-memory peers), then the integration tests one at a time (real flights
+# on real sockets, each timed by the wall clock of a sped-up simulator: two side by side would starve each other).
+for arg in "$@"; do
+  case "$arg" in
+    -q|-v|-x|-s|-ra|--durations=*) ;;
+    *) exec "$PY" -m pytest "$@" ;;
+  esac
+done
+status=0  # both parts run whatever the first found, so one run reports every failure
+"$PY" -m pytest -n 2 tests/unit "$@" || status=$?
+"$PY" -m pytest tests/integration "$@" || status=$?
+exit "$status"

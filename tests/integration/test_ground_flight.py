@@ -349,7 +349,12 @@ async def test_cli_run_with_mqtt_waits_for_a_mission(broker: Broker, tmp_path: P
                                         for s in obs.of("status")), timeout_s=10)
         finally:
             proc.send_signal(stop)
-            _, stderr = await asyncio.wait_for(proc.communicate(), 20)
+            try:
+                _, stderr = await asyncio.wait_for(proc.communicate(), 20)
+            except TimeoutError:
+                proc.kill()  # a companion that did not stop must not outlive its test
+                await proc.wait()
+                raise
         await obs.until(lambda: obs.of("online")[-1] == {"online": False}, timeout_s=10)
     assert proc.returncode == 0, stderr.decode()[-3000:]
     assert "Traceback" not in stderr.decode()
