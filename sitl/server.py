@@ -41,6 +41,9 @@ Address = tuple[str, int]
 _OUR_COMPONENTS = (0, AUTOPILOT_COMPONENT, BEARING_COMPONENT, RADIO_COMPONENT)
 # The loop wakes at least this often in wall time and catches up in fixed steps.
 _MIN_WALL_TICK_S = 0.002
+# Simulated seconds the simulation may lag its clock before datagrams count as received during a stall of this
+# process (see Sitl._replay_backlog); a normal tick lags by a physics step or two.
+BACKLOG_AFTER_S = 0.1
 _MAX_PEERS = 16
 _RCVBUF_BYTES = 4 * 1024 * 1024
 
@@ -118,6 +121,7 @@ class Sitl:
         self._transport: asyncio.DatagramTransport | None = None
         self._task: asyncio.Task[None] | None = None
         self._inbox: list[tuple[float, int, mavlink.MAVLink_message]] = []
+        self._backlog: list[tuple[float, mavlink.MAVLink_message]] = []  # (latency, message) received while stalled
         self._seq = itertools.count()
         self._entered = False
         self._stopped = asyncio.Event()
@@ -241,13 +245,36 @@ class Sitl:
     async def _run(self) -> None:
         core = self.core
         while True:
-            now = self.clock.now_s()
-            self._deliver_inbox(now)
-            self._send(core.advance_to(now))
+            self._tick(self.clock.now_s())
             if isinstance(self.clock, VirtualClock):
                 await self.clock.sleep_until(core.t_s + core.dt_s)
             else:
                 await asyncio.sleep(max(_MIN_WALL_TICK_S, core.dt_s / self.speedup))
+
+    def _tick(self, now: float) -> None:
+        """Advance the simulation to ``now``, each queued message handled at the physics step it arrives in."""
+        core = self.core
+        self._replay_backlog(now)
+        while self._inbox and self._inbox[0][0] <= now:
+            self._send(core.advance_to(self._inbox[0][0]))
+            self._deliver_inbox(core.t_s + core.dt_s)  # within the step now running
+        self._send(core.advance_to(now))
+
+    def _replay_backlog(self, now: float) -> None:
+        """Datagrams that arrived while this process was stalled (a loaded host stopped it), spread over the stall.
+
+        The kernel queued them, so when each came is lost; a peer that kept streaming sent them at a steady
+        rate over the stall, which is when the firmware would have had them. Handled at once, all at the stall's
+        start, the vehicle flew the whole stall on one setpoint and PX4's offboard-loss timeout expired in the
+        simulator's catch-up: a failsafe no real autopilot would have had.
+        """
+        if not self._backlog:
+            return
+        start, n = self.core.t_s, len(self._backlog)
+        for k, (delay, msg) in enumerate(self._backlog):
+            heapq.heappush(self._inbox, (start + (now - start) * (k + 1) / n + delay, next(self._seq), msg))
+        self._count("rx_replayed", n)
+        self._backlog.clear()
 
     def _deliver_inbox(self, now: float) -> None:
         while self._inbox and self._inbox[0][0] <= now:
@@ -294,7 +321,9 @@ class Sitl:
             if self.on_message is not None:
                 self.on_message(msg)
             delay = self.faults.delay_s()
-            if delay > 0:
+            if self.clock.now_s() - self.core.t_s > BACKLOG_AFTER_S:
+                self._backlog.append((delay, msg))  # received during a stall of ours: replayed over it
+            elif delay > 0:
                 heapq.heappush(self._inbox, (self.core.t_s + delay, next(self._seq), msg))
             else:
                 self._handle(msg)
