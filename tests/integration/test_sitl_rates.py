@@ -99,8 +99,9 @@ async def test_the_stream_keeper_brings_ardupilot_telemetry_and_restores_it_afte
         assert conn.latest("EXTENDED_SYS_STATE") is not None and conn.latest("GPS_GLOBAL_ORIGIN") is not None
         sent = keeper.requests_sent
         assert sitl.reboot() == mavlink.MAV_RESULT_ACCEPTED
-        await asyncio.sleep(5.0 / SPEEDUP + 0.3)  # SitlOptions.reboot_s of silence
-        assert sitl.core.streams.hz(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED) == 0.0  # the reboot forgot them
+        # The reboot forgets every request (tests/unit/test_sitl_streams.py); here the rate must come back because
+        # the keeper asked again. (Reading the rate as 0 after a wall-clock sleep raced the keeper on a busy machine.)
+        await asyncio.sleep(5.0 / SPEEDUP)  # SitlOptions.reboot_s of silence
         deadline = time.monotonic() + 15.0
         while abs(sitl.core.streams.hz(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED) - 30.0) > 0.01:
             assert time.monotonic() < deadline, "not asked again after the reboot"
