@@ -548,8 +548,9 @@ class ReplanLoop:
             nxt = BlendSource.between(old, flown, switch, duration) if duration > 0.0 else flown
         if duration > 0.0 and stop_start is not None and switch + duration > stop_start:
             return _Refused(f"a blend of {duration:.1f} s would run into the verified stop")
-        if duration > 0.0:
-            # Both plans keep (26f), their blend need not (an offset downwards over a plan descending to h_min). Out of
+        if duration > 0.0 and not old.near_ground_ok:
+            # Both plans keep (26f), their blend need not (an offset downwards over a plan descending to h_min); a
+            # take-off or landing leg being replaced is below h_min by design. Out of
             # the band the guard would stop the command there; the command being flown stays instead.
             veh = self._mission.vehicle
             low, high = height_range_m(nxt, switch, switch + duration)
