@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from companion.planning.bspline import UniformBSpline
 from companion.planning.types import VehicleState
 from companion.runtime.replan_loop import REANCHOR_ERROR_M
 from companion.runtime.sources import (
@@ -17,6 +18,7 @@ from companion.runtime.sources import (
     HoldSource,
     QuinticOffset,
     SetpointSource,
+    SplineSource,
     Unblendable,
     active_offset,
     blend_duration_s,
@@ -367,3 +369,19 @@ async def test_a_blend_that_would_take_the_command_out_of_the_height_band_is_dis
     assert await h.loop.replan_once() is False
     assert h.streamer.source is old
     assert any("height band" in e and "discarded" in e for e in h.events()), h.events()
+
+
+async def test_a_take_off_leg_being_replaced_is_not_held_to_the_height_band() -> None:
+    """The climb is below h_min by design: the blend from it into the first plan may be too. Checked against the
+    band, the plan taking over a climb was discarded and the take-off timed out on the ground."""
+    h = ReplanHarness()
+    climb = VehicleState(t_s=0.0, p=np.array([0.0, 0.0, 0.0]), v=np.array([0.0, 0.0, 0.5]), a=np.zeros(3))
+    tr = jerk_plan(climb, np.zeros((40, 3)))
+    old = SplineSource(UniformBSpline.from_states(tr.p, tr.v, tr.a, float(tr.t_s[0]), tr.slot_s), near_ground_ok=True)
+    h.streamer.source = old
+    here = old.at(10.0)[0]  # 5 m up, climbing: under h_min
+    h.measured = VehicleState(t_s=10.0, p=np.array([here[0], here[1], here[2] + 6.0]), v=np.array([0.0, 0.0, 0.5]),
+                              a=np.zeros(3))
+    h.worker.plans.append(lambda s: plan_result(jerk_plan(s, np.zeros((20, 3)))))
+    assert await h.loop.replan_once() is True
+    assert h.streamer.source is not old
