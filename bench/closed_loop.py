@@ -1,6 +1,8 @@
-"""Closed-loop flights judged from their records: ``python -m bench.closed_loop [--out bench/results]``.
+"""Closed-loop flights judged from their records: ``python -m bench.closed_loop [--out bench/results] [--speedup K]``.
 
-(``--report-only`` judges the records already under ``--records`` again, flying nothing.)
+(``--report-only`` judges the records already under ``--records`` again, flying nothing.) Each speed-up
+has its own table and records (``OUT/closed_loop_xK.{json,md}``, ``OUT/records/xK/``), so the runs at
+speed-up 1, 5 and 10 stand side by side.
 
 Every shipped mission and every mission under ``bench/missions/`` is flown with ``companion simulate``
 (SITL process + companion over loopback UDP) on each autopilot flavour, one flight after another.
@@ -110,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report-only", action="store_true", help="judge the records already under --records")
     args = ap.parse_args(argv)
     missions = args.mission or sorted(p for d in MISSION_DIRS for p in d.glob("*.json"))
-    records = args.records or args.out / "records"
+    tag = f"x{args.speedup:g}"
+    records = args.records or args.out / "records" / tag
     rows: list[Judged] = []
     for autopilot in args.autopilot or AUTOPILOTS:
         for path in missions:
@@ -128,9 +131,9 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     payload: dict[str, Any] = {"speedup": args.speedup, "flights": [asdict(r) | {"within_bars": r.within_bars}
                                                                      for r in rows]}
-    (args.out / "closed_loop.json").write_text(json.dumps(payload, indent=1) + "\n")
+    (args.out / f"closed_loop_{tag}.json").write_text(json.dumps(payload, indent=1) + "\n")
     table = markdown(rows, args.speedup)
-    (args.out / "closed_loop.md").write_text(table)
+    (args.out / f"closed_loop_{tag}.md").write_text(table)
     print(table)
     return 0
 

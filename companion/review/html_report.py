@@ -64,9 +64,12 @@ def checks(summary: dict[str, Any]) -> list[Check]:
                      UNKNOWN if jump is None else (PASS if jump <= JUMP_MAX_M else FAIL)))
     out.append(_limits_check("tracking error", summary.get("tracking_error_m"), TRACKING_LIMITS_M, "m",
                              "no setpoints or LOCAL_POSITION_NED while airborne"))
+    no_replan = "no replan after the first plan" if summary.get("replans") else "no planner log"
+    # Latency: request to adoption decision (solve, transfer, handover); solve time: the worker's alone.
     out.append(_limits_check("replan latency after the first plan", summary.get("replan_latency_ms"),
-                             LATENCY_LIMITS_MS, "ms",
-                             "no replan after the first plan" if summary.get("replans") else "no planner log"))
+                             LATENCY_LIMITS_MS, "ms", no_replan))
+    out.append(_limits_check("replan solve time after the first plan", summary.get("replan_solve_ms"),
+                             LATENCY_LIMITS_MS, "ms", no_replan))
     return out
 
 

@@ -29,9 +29,11 @@ Choices the record's contract leaves open (docs/flight-record.md repeats them):
   frame, inside the flight window and the span of the setpoint stream, leaving out gaps in the
   stream longer than ``SETPOINT_GAP_S`` (no setpoint was in force there: PX4 leaves OFFBOARD
   below 2 Hz).
-* Replan latency is the planner log's ``solve_ms`` of every replan after the first plan (the
-  first is the whole mission, planned from the hover after the climb with a budget of its own:
-  ``kind`` "ahead").
+* Replan latency is the planner log's ``latency_ms`` (request to adoption decision, wall time) of
+  every replan after the first plan (the first is the whole mission, planned from the hover after
+  the climb with a budget of its own: ``kind`` "ahead"); a log without it (an older companion)
+  gives its ``solve_ms`` instead. ``replan_pacing`` sums up how the replans were paced: their
+  budgets, how far ahead they started and the vehicle clock's rate.
 """
 
 from __future__ import annotations
@@ -79,6 +81,8 @@ __all__ = [
     "percentile_stats",
     "propulsion_power_w",
     "replan_latency_ms",
+    "replan_pacing",
+    "replan_solve_ms",
     "setpoint_jumps",
     "tracking_error",
 ]
@@ -335,17 +339,42 @@ def tracking_error(setpoints: Setpoints | None, positions: LocalPositions | None
     return TrackingError(t_s=tj, error_m=np.asarray(err, dtype=np.float64), left_out=int(np.sum(inside & in_gap)))
 
 
-def replan_latency_ms(planner: Sequence[Mapping[str, Any]]) -> dict[str, float] | None:
-    """p50/p95/max of ``solve_ms`` over the replans after the first plan; None with no such replan.
-
-    The first plan is the line of ``kind`` "ahead" when the log has one, else the earliest.
-    """
+def _after_first_plan(planner: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """The replans after the first plan: the line of ``kind`` "ahead" when the log has one, else the earliest."""
     if any(r.get("kind") == "ahead" for r in planner):
-        ordered = [r for r in planner if r.get("kind") != "ahead"]
-    else:
-        ordered = sorted(planner, key=lambda r: float(r["t_s"]))[1:]
-    ms = [float(r["solve_ms"]) for r in ordered if isinstance(r.get("solve_ms"), int | float)]
-    return percentile_stats(ms, (50, 95))
+        return [r for r in planner if r.get("kind") != "ahead"]
+    return sorted(planner, key=lambda r: float(r["t_s"]))[1:]
+
+
+def _numbers(rows: Sequence[Mapping[str, Any]], key: str) -> list[float]:
+    return [float(r[key]) for r in rows if isinstance(r.get(key), int | float) and math.isfinite(float(r[key]))]
+
+
+def replan_latency_ms(planner: Sequence[Mapping[str, Any]]) -> dict[str, float] | None:
+    """p50/p95/max of the end-to-end ``latency_ms`` (request to adoption) over the replans after the first
+    plan, of ``solve_ms`` when the log does not record it; None with no such replan."""
+    rows = _after_first_plan(planner)
+    key = "latency_ms" if any("latency_ms" in r for r in rows) else "solve_ms"
+    return percentile_stats(_numbers(rows, key), (50, 95))
+
+
+def replan_solve_ms(planner: Sequence[Mapping[str, Any]]) -> dict[str, float] | None:
+    """p50/p95/max of the worker's ``solve_ms`` over the replans after the first plan; None with no such replan."""
+    return percentile_stats(_numbers(_after_first_plan(planner), "solve_ms"), (50, 95))
+
+
+def replan_pacing(planner: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float]] | None:
+    """How the replans after the first plan were paced: ``budget_ms`` (the planner's wall-time budget),
+    ``lead_s`` (how far ahead of the request a replan started, vehicle s) and ``clock_rate`` (vehicle s per
+    wall s), each as min/p50/max; None for a log that does not record them."""
+    rows = _after_first_plan(planner)
+    out: dict[str, dict[str, float]] = {}
+    for key in ("budget_ms", "lead_s", "clock_rate"):
+        values = _numbers(rows, key)
+        if values:
+            out[key] = {"min": float(np.min(values)), "p50": float(np.percentile(values, 50)),
+                        "max": float(np.max(values))}
+    return out or None
 
 
 def _discard_times_s(record: FlightRecord) -> list[float]:
@@ -515,6 +544,13 @@ def compute_summary(source: str | Path | FlightRecord, mission: Mission | None =
         notes.append(f"tracking error: {tracking.left_out} position samples in the flight window left out "
                      f"(no setpoint for more than {SETPOINT_GAP_S:g} s around them)")
     summary["replan_latency_ms"] = replan_latency_ms(record.planner)
+    summary["replan_solve_ms"] = replan_solve_ms(record.planner)
+    pacing = summary["replan_pacing"] = replan_pacing(record.planner)
+    if pacing is not None and {"budget_ms", "lead_s", "clock_rate"} <= pacing.keys():
+        b, lead, rate = pacing["budget_ms"], pacing["lead_s"], pacing["clock_rate"]
+        notes.append(f"replans were paced to the vehicle clock ({rate['p50']:.2f}x wall time at p50): a budget of "
+                     f"{b['min']:.0f}-{b['max']:.0f} ms of wall time each, started {lead['p50']:.2f} s ahead at p50 "
+                     f"and {lead['max']:.2f} s at most")
     summary["jammer_error_m"] = jammer_errors_m(record.planner, m)
     summary["jammer_prediction_error_m"] = jammer_errors_m(record.planner, m, predicted=True)
     summary["flight_window_s"] = None if window is None else [float(window[0]), float(window[1])]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from typing import Any, TextIO
 
 import numpy as np
@@ -16,7 +17,19 @@ from companion.planning.types import Corridor, JammerEstimate, PlanResult, Vehic
 from companion.runtime.planner_worker import ReplanFailure, ReplanOutcome
 from uavdc.mission import Mission
 
-__all__ = ["PlannerLog"]
+__all__ = ["PlannerLog", "ReplanPacing"]
+
+
+@dataclass(frozen=True, slots=True)
+class ReplanPacing:
+    """How one replan was paced: the planner's time budget (wall ms), how far ahead of the request its start
+    lay (vehicle s), the vehicle clock's rate then (vehicle s per wall s) and the end-to-end latency from the
+    request to the adoption decision (wall ms: the worker's solve, the transfer both ways, the handover)."""
+
+    budget_ms: float
+    lead_s: float
+    clock_rate: float
+    latency_ms: float
 
 
 class PlannerLog:
@@ -29,11 +42,12 @@ class PlannerLog:
     def record(self, start: VehicleState, res: PlanResult | None, jammers: list[JammerEstimate],
                outcome: ReplanOutcome | ReplanFailure, *, tracked: tuple[float, dict[int, list[float]]],
                bits_remaining: np.ndarray, bits_requested: np.ndarray, adopted: bool = False,
-               ahead: bool = False) -> None:
+               ahead: bool = False, pacing: ReplanPacing | None = None) -> None:
         """One replan from ``start``: its result (None when the worker failed), the jammers it was given,
         the tracker's estimates when it was made (``tracked``), the data missing / asked for, whether the
         setpoint stream took it over (``adopted``: false for a failed, infeasible or discarded plan) and
-        whether it was the flight's first plan, the whole mission from the hover (``ahead``)."""
+        whether it was the flight's first plan, the whole mission from the hover (``ahead``), and how it was
+        paced (``pacing``)."""
         if self._stream is None:
             return
         tracked_t, tracked_pos = tracked
@@ -67,4 +81,7 @@ class PlannerLog:
             "bits_remaining": bits_remaining.tolist(),
             "bits_requested": bits_requested.tolist(),  # what the planner was asked for (skipped SNs = 0)
         }
+        if pacing is not None:
+            doc |= {"latency_ms": round(pacing.latency_ms, 3), "budget_ms": round(pacing.budget_ms, 3),
+                    "lead_s": round(pacing.lead_s, 3), "clock_rate": round(pacing.clock_rate, 4)}
         self._stream.write(json.dumps(doc, allow_nan=False) + "\n")

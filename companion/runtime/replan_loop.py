@@ -53,7 +53,7 @@ from companion.runtime.control import FlightControl
 from companion.runtime.guard import HEIGHT_TOLERANCE_M
 from companion.runtime.jammers import JammerService
 from companion.runtime.phases import Phase
-from companion.runtime.planner_log import PlannerLog
+from companion.runtime.planner_log import PlannerLog, ReplanPacing
 from companion.runtime.planner_worker import PlannerWorker, ReplanFailure
 from companion.runtime.sensors import SensorService
 from companion.runtime.setpoints import SetpointStreamer
@@ -427,6 +427,7 @@ class ReplanLoop:
         tracked = self._jammers.tracked_now()
         loop = asyncio.get_running_loop()
         t_sent = loop.time()
+        lead_s, rate = start.t_s - self._clock.now(), self._clock.rate
         requested = self._sensors.planner_bits()
         forget, self._unflown = self._unflown, False
         if ahead:
@@ -441,8 +442,10 @@ class ReplanLoop:
         if isinstance(outcome, ReplanFailure):
             self.replans_failed += 1
             self._events.emit("replan", f"failed: {outcome.reason}; keeping the last trajectory")
+            pacing = ReplanPacing(budget_ms, lead_s, rate, 1e3 * (loop.time() - t_sent))
             self._log.record(start, None, jammers, outcome, tracked=tracked,
-                             bits_remaining=self._sensors.bits_remaining(), bits_requested=requested, ahead=ahead)
+                             bits_remaining=self._sensors.bits_remaining(), bits_requested=requested, ahead=ahead,
+                             pacing=pacing)
             return False
         res = outcome.result
         self.solve_ms.append(res.stats.ms)
@@ -461,8 +464,10 @@ class ReplanLoop:
         else:
             adopted = self._adopt(res, start)
             self._unflown = not adopted
+        # Request to adoption decision (wall): what the lead has to cover, solve and transfer included.
+        pacing = ReplanPacing(budget_ms, lead_s, rate, 1e3 * (loop.time() - t_sent))
         self._log.record(start, res, jammers, outcome, tracked=tracked, bits_remaining=self._sensors.bits_remaining(),
-                         bits_requested=requested, adopted=adopted, ahead=ahead)
+                         bits_requested=requested, adopted=adopted, ahead=ahead, pacing=pacing)
         return adopted
 
     def _adopt(self, res: PlanResult, start: VehicleState) -> bool:

@@ -8,6 +8,7 @@ a measured state the test moves, and a streamer that only holds its source (no s
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,10 +66,13 @@ class FakeWorker:
 
     ahead: list[VehicleState] = field(default_factory=list)  # the starts asked of plan_ahead
     forgets: list[bool] = field(default_factory=list)  # forget_newest of every request
+    delay_s: float = 0.0  # wall time each answer takes
 
     async def replan(self, state: VehicleState, jammers: Any, bits: Any, **kwargs: Any) -> ReplanOutcome:
         self.starts.append(state)
         self.forgets.append(bool(kwargs.get("forget_newest", False)))
+        if self.delay_s:
+            await asyncio.sleep(self.delay_s)
         return ReplanOutcome(self.plans.pop(0)(state), 1.0)
 
     async def plan_ahead(self, state: VehicleState, jammers: Any, bits: Any, **kwargs: Any) -> ReplanOutcome:
@@ -115,7 +119,8 @@ class ReplanHarness:
                                   bits_remaining=lambda: np.zeros(len(mission.sensors)),
                                   note_corridors=lambda corridors: False)
         jammers = SimpleNamespace(planner_estimates=lambda t_s: [], tracked_now=lambda: (0.0, {}))
-        log = SimpleNamespace(record=lambda *args, **kwargs: None)
+        self.logged: list[dict[str, Any]] = []  # the keyword arguments of every planner-log record
+        log = SimpleNamespace(record=lambda *args, **kwargs: self.logged.append(kwargs))
         self.loop = ReplanLoop(mission, clock=self.clock, control=self.control, view=view,  # type: ignore[arg-type]
                                sensors=sensors, jammers=jammers, worker=self.worker,  # type: ignore[arg-type]
                                streamer=self.streamer, planner_log=log)  # type: ignore[arg-type]

@@ -21,6 +21,8 @@ from companion.review.metrics import (
     compute_summary,
     handover_times_s,
     replan_latency_ms,
+    replan_pacing,
+    replan_solve_ms,
     setpoint_jumps,
     tracking_error,
 )
@@ -198,6 +200,25 @@ def test_replan_latency_leaves_out_the_plan_ahead_even_when_a_replan_starts_with
             {"t_s": 4.0, "kind": "replan", "solve_ms": 8.0}]
     st = replan_latency_ms(rows[::-1])  # whatever the order of the lines
     assert st is not None and st["max"] == 9.0 and st["p50"] == pytest.approx(8.5)
+
+
+def test_replan_latency_is_request_to_adoption_when_the_log_records_it() -> None:
+    rows = [{"t_s": 1.0, "kind": "ahead", "solve_ms": 400.0, "latency_ms": 420.0},
+            {"t_s": 2.0, "solve_ms": 9.0, "latency_ms": 30.0}, {"t_s": 3.0, "solve_ms": 8.0, "latency_ms": 12.0}]
+    lat, solve = replan_latency_ms(rows), replan_solve_ms(rows)
+    assert lat is not None and lat["max"] == 30.0 and lat["p50"] == pytest.approx(21.0)
+    assert solve is not None and solve["max"] == 9.0 and solve["p50"] == pytest.approx(8.5)
+
+
+def test_replan_pacing_sums_up_budgets_leads_and_the_clock_rate_after_the_first_plan() -> None:
+    rows = [{"t_s": 1.0, "kind": "ahead", "solve_ms": 400.0, "budget_ms": 150.0, "lead_s": 3.0, "clock_rate": 10.0},
+            *({"t_s": 2.0 + k, "solve_ms": 9.0, "budget_ms": b, "lead_s": lead, "clock_rate": 9.5}
+              for k, (b, lead) in enumerate(((50.0, 0.75), (40.0, 1.5), (50.0, 0.9))))]
+    pacing = replan_pacing(rows)
+    assert pacing == {"budget_ms": {"min": 40.0, "p50": 50.0, "max": 50.0},
+                      "lead_s": {"min": 0.75, "p50": 0.9, "max": 1.5},
+                      "clock_rate": {"min": 9.5, "p50": 9.5, "max": 9.5}}
+    assert replan_pacing([{"t_s": 1.0, "solve_ms": 5.0}, {"t_s": 2.0, "solve_ms": 6.0}]) is None  # older logs
 
 
 def _replans() -> list[dict[str, Any]]:

@@ -174,6 +174,21 @@ async def test_a_plan_on_time_hands_over_at_its_start_without_a_blend() -> None:
     assert not [t for t in h.events() if "late" in t]
 
 
+async def test_a_replan_is_recorded_with_its_budget_lead_clock_rate_and_end_to_end_latency() -> None:
+    h = ReplanHarness(t0_s=10.0)
+    old = _cruise(h)
+    h.measured = VehicleState(t_s=10.0, p=np.array(old.at(10.0)[0]), v=np.array(old.at(10.0)[1]), a=np.zeros(3))
+    h.worker.delay_s = 0.05  # the worker's answer takes 50 ms of wall time; its own solve says 1 ms
+    h.worker.plans.append(_late_by(h, -0.1, 0.5))
+    assert await h.loop.replan_once()
+    (logged,) = h.logged
+    pacing = logged["pacing"]
+    assert logged["adopted"] and pacing.budget_ms == h.loop.budget_ms()
+    assert pacing.lead_s == pytest.approx(h.worker.starts[0].t_s - 10.0) and pacing.lead_s >= 0.25
+    assert pacing.clock_rate == 1.0
+    assert 50.0 <= pacing.latency_ms < 1000.0  # request to adoption: the wait, not the worker's 1 ms
+
+
 async def test_a_late_plan_is_blended_in_from_the_command_it_replaces() -> None:
     h = ReplanHarness(t0_s=10.0)
     old = _cruise(h)

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from companion.planning.types import Corridor, JammerEstimate, Unservable, VehicleState
-from companion.runtime.planner_log import PlannerLog
+from companion.runtime.planner_log import PlannerLog, ReplanPacing
 from companion.runtime.planner_worker import ReplanFailure, ReplanOutcome
 from uavdc.mission import load_mission
 
@@ -21,7 +21,7 @@ JAMMERS = "\"jammers\": [{\"id\": \"j1\", \"position\": [300.12, 160.46], \"velo
           "[1000.0, 0.0]}\n"
 
 
-def _record(res: object, outcome: object, *, ahead: bool = False) -> str:
+def _record(res: object, outcome: object, *, ahead: bool = False, pacing: ReplanPacing | None = None) -> str:
     buf = io.StringIO()
     start = VehicleState(t_s=12.34567, p=np.array([1.0, 2.0, 30.0]), v=np.zeros(3), a=np.zeros(3))
     jams = [JammerEstimate(index=0, position=np.array([300.123, 160.456]), velocity=np.array([1.23456, -0.5]),
@@ -29,7 +29,7 @@ def _record(res: object, outcome: object, *, ahead: bool = False) -> str:
             JammerEstimate(index=1, position=np.array([100.0, 50.0]), height_m=30.0, radius_m=3.0)]
     PlannerLog(MISSION, buf).record(start, res, jams, outcome,  # type: ignore[arg-type]
                                     tracked=(12.1, {0: [300.0, 160.0]}), bits_remaining=np.array([1000.0, 0.0]),
-                                    bits_requested=np.array([1000.0, 0.0]), ahead=ahead)
+                                    bits_requested=np.array([1000.0, 0.0]), ahead=ahead, pacing=pacing)
     return buf.getvalue()
 
 
@@ -66,3 +66,10 @@ def test_the_first_plan_of_a_flight_is_marked_ahead() -> None:
 def test_without_a_record_directory_nothing_is_written() -> None:
     PlannerLog(MISSION, None).record(None, None, [], ReplanFailure("x", 0.0), tracked=(0.0, {}),  # type: ignore[arg-type]
                                      bits_remaining=np.zeros(1), bits_requested=np.zeros(1))
+
+
+def test_a_paced_replan_record_ends_with_its_latency_budget_lead_and_clock_rate() -> None:
+    line = _record(None, ReplanFailure("planner process died", 3.25),
+                   pacing=ReplanPacing(budget_ms=50.0, lead_s=1.23456, clock_rate=9.87654, latency_ms=4.56789))
+    assert line.endswith("\"bits_requested\": [1000.0, 0.0], \"latency_ms\": 4.568, \"budget_ms\": 50.0, "
+                         "\"lead_s\": 1.235, \"clock_rate\": 9.8765}\n")
