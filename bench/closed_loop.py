@@ -9,10 +9,11 @@ Every shipped mission and every mission under ``bench/missions/`` is flown with 
 Each flight is judged from its record alone, the way ``companion review`` reads any tlog
 (:func:`companion.review.metrics.compute_summary`): the largest setpoint step (each setpoint against
 the previous one advanced by their mean velocity), the autopilot's distance from its setpoint (p99,
-max, airborne), the worker's solve times from ``planner.jsonl``, the smallest eq. (44) clearance of
+max, airborne), the replans' solve times and end-to-end latencies (request to adoption) after the
+first plan from ``planner.jsonl``, the smallest eq. (44) clearance of
 the flown track and the data collected. Plans discarded as late and infeasible replans are counted
 from the record's events. The bars are the closed-loop ones: steps ≤ 0.3 m, tracking p99 ≤ 2 m and
-max ≤ 5 m.
+max ≤ 5 m, and a clearance that is not negative.
 """
 
 from __future__ import annotations
@@ -45,18 +46,20 @@ class Judged:
     step_max_m: float | None
     tracking_p99_m: float | None
     tracking_max_m: float | None
-    solve_ms: dict[str, float] | None
+    solve_ms: dict[str, float] | None  # the worker's, over the replans after the first plan
     late_discarded: int
     infeasible: int
     clearance_m: float | None
     data: list[tuple[int, int]]
     error: str | None = None
+    latency_ms: dict[str, float] | None = None  # request to adoption (the solve, for a log without it)
 
     @property
     def within_bars(self) -> bool:
         return (self.completed and self.step_max_m is not None and self.step_max_m <= STEP_BAR_M
                 and self.tracking_p99_m is not None and self.tracking_p99_m <= TRACK_P99_BAR_M
-                and self.tracking_max_m is not None and self.tracking_max_m <= TRACK_MAX_BAR_M)
+                and self.tracking_max_m is not None and self.tracking_max_m <= TRACK_MAX_BAR_M
+                and (self.clearance_m is None or self.clearance_m >= 0.0))
 
 
 def judge_record(out: Path, mission_name: str, autopilot: str, error: str | None = None) -> Judged:
@@ -69,12 +72,12 @@ def judge_record(out: Path, mission_name: str, autopilot: str, error: str | None
     return Judged(
         mission=mission_name, autopilot=autopilot, completed=bool(written.get("completed")),
         mission_time_s=s.get("mission_time_s"), step_max_m=s.get("setpoint_jump_max_m"),
-        tracking_p99_m=track.get("p99"), tracking_max_m=track.get("max"), solve_ms=s.get("solve_ms"),
+        tracking_p99_m=track.get("p99"), tracking_max_m=track.get("max"), solve_ms=s.get("replan_solve_ms"),
         late_discarded=sum(1 for t in events if t.startswith("late by") and t.endswith("discarded")),
         infeasible=sum(1 for t in events if t.startswith("infeasible")),
         clearance_m=s.get("min_clearance_m"),
         data=[(int(x.get("bits_collected", 0)), int(x.get("bits_required", 0))) for x in s.get("sensors", [])],
-        error=error,
+        error=error, latency_ms=s.get("replan_latency_ms"),
     )
 
 
@@ -84,19 +87,21 @@ def _num(x: float | None, fmt: str) -> str:
 
 def markdown(rows: list[Judged], speedup: float) -> str:
     head = (f"Closed-loop flights at --speedup {speedup:g}, judged from their records (steps ≤ {STEP_BAR_M} m, "
-            f"tracking p99 ≤ {TRACK_P99_BAR_M} m and max ≤ {TRACK_MAX_BAR_M} m).\n\n"
+            f"tracking p99 ≤ {TRACK_P99_BAR_M} m and max ≤ {TRACK_MAX_BAR_M} m, clearance ≥ 0).\n\n"
             "| mission | autopilot | completed | mission time [s] | largest setpoint step [m] | tracking p99 / max [m] "
-            "| solve p50 / p95 / max [ms] | discarded late / infeasible | clearance [m] | data [kbit] |\n"
-            "|---|---|---|---|---|---|---|---|---|---|\n")
+            "| replan solve p50 / p95 / max [ms] | replan latency p50 / p95 / max [ms] | discarded late / infeasible "
+            "| clearance [m] | data [kbit] |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in rows:
-        solve = r.solve_ms or {}
+        solve, lat = r.solve_ms or {}, r.latency_ms or {}
         data = ", ".join(f"{c / 1e3:.0f}/{q / 1e3:.0f}" for c, q in r.data) or "–"
         lines.append(
             f"| {r.mission} | {r.autopilot} | {'yes' if r.completed else 'no: ' + (r.error or 'see record')} "
             f"| {_num(r.mission_time_s, '.0f')} | {_num(r.step_max_m, '.3f')} "
             f"| {_num(r.tracking_p99_m, '.2f')} / {_num(r.tracking_max_m, '.2f')} "
             f"| {_num(solve.get('p50'), '.0f')} / {_num(solve.get('p95'), '.0f')} / {_num(solve.get('max'), '.0f')} "
+            f"| {_num(lat.get('p50'), '.0f')} / {_num(lat.get('p95'), '.0f')} / {_num(lat.get('max'), '.0f')} "
             f"| {r.late_discarded} / {r.infeasible} | {_num(r.clearance_m, '.2f')} | {data} |")
     ok = sum(r.within_bars for r in rows)
     return head + "\n".join(lines) + f"\n\nWithin the bars: {ok}/{len(rows)} flights.\n"

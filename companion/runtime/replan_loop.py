@@ -30,6 +30,12 @@ Algorithm 5 (docs/paper-corrections.md, Algorithm 5): while ‖p − goal‖ > �
   the vehicle does not hover for it and the plan has the time the climb leaves. When an SN that the
   flown plan left out (no corridor then) is taken back, the next plan is the whole mission again, from
   the reference a first plan's lead ahead, so the flight does not keep a timing made without it.
+* **Pacing.** A replan's budget is half a replan period of wall time at the vehicle clock's measured rate (at
+  most DEFAULT_BUDGET_MS): a sped-up simulation leaves the planner K times less. When replans run out of it
+  without a verified plan (a machine that cannot keep the clock), the budget is doubled, up to
+  DEFAULT_BUDGET_MS, and the lead follows the longer latency: the loop replans less often rather than not at
+  all. After BUDGET_CALM_REPLANS replans in a row that converged within it, the budget is halved again. Each
+  change is an event; the planner log has every replan's budget and lead.
 * **Plan age.** The loop knows when it last adopted a plan; no adopted replan for
   :attr:`ReplanLoop.stall_after_s` while replanning is allowed is an event, and so is the
   first adoption after it.
@@ -47,6 +53,7 @@ import numpy as np
 
 from companion.planning.bspline import UniformBSpline
 from companion.planning.budget import DEFAULT_BUDGET_MS
+from companion.planning.reasons import BudgetExhausted
 from companion.planning.types import PlanResult, Trajectory, VehicleState
 from companion.runtime.clock import VehicleClock
 from companion.runtime.control import FlightControl
@@ -92,6 +99,11 @@ __all__ = [
 REPLAN_LEAD_S = 0.25
 REPLAN_LEAD_MAX_S = 3.0
 BUDGET_PERIOD_SHARE = 0.5  # of a replan period (wall time): the planner's budget per replan
+BUDGET_CALM_REPLANS = 10  # replans converged in a row within a raised budget before it is halved again
+LEAD_LATENCY_FACTOR = 1.5  # the lead: this times the recent worst latency
+# A replan's latency over its budget (the iteration that runs past it, the transfer): a raised budget stays short
+# enough that its lead fits in REPLAN_LEAD_MAX_S.
+BUDGET_OVERRUN = 1.25
 SOLVE_MS_KEPT = 1000  # recent replan solve times kept for status (the planner log has them all)
 # Beyond this distance between the vehicle and the reference it flies, the replan starts from the measured state.
 REANCHOR_ERROR_M = 4.0
@@ -190,6 +202,8 @@ class ReplanLoop:
         self._allowed_since: float | None = None  # vehicle s since replanning is allowed (None: not now)
         self._stalled_since: float | None = None  # the stall event was emitted: adoptions counted from here
         self._stop_announced: int | None = None  # plan_id whose verified stop was announced
+        self._budget_boost = 1.0  # the budget's multiple of its share of the period (raised when it runs out)
+        self._calm = 0  # replans in a row converged within the raised budget
 
     @property
     def last_solve_ms(self) -> float | None:
@@ -282,9 +296,37 @@ class ReplanLoop:
 
     def budget_ms(self) -> float:
         """The planner's time budget per replan (wall ms): at most DEFAULT_BUDGET_MS and half a replan period
-        at the vehicle clock's measured rate, so a sped-up or lagging simulation leaves the planner its share."""
-        period_wall_ms = 1e3 / (self._mission.planner.replan_hz * self._clock.rate)
-        return min(DEFAULT_BUDGET_MS, BUDGET_PERIOD_SHARE * period_wall_ms)
+        at the vehicle clock's measured rate, so a sped-up or lagging simulation leaves the planner its share;
+        times the boost that replans which ran out of it earned (see the module docstring, "Pacing")."""
+        rate = self._clock.rate
+        share_ms = BUDGET_PERIOD_SHARE * 1e3 / (self._mission.planner.replan_hz * rate)
+        if self._budget_boost == 1.0:
+            return min(DEFAULT_BUDGET_MS, share_ms)
+        lead_fits_ms = 1e3 * REPLAN_LEAD_MAX_S / (LEAD_LATENCY_FACTOR * BUDGET_OVERRUN * rate)
+        return min(DEFAULT_BUDGET_MS, max(share_ms, lead_fits_ms), share_ms * self._budget_boost)
+
+    def _pace(self, res: PlanResult, budget_ms: float) -> None:
+        """Raise the budget after a replan that ran out of it with nothing verified; lower it after calm ones."""
+        if any(isinstance(w, BudgetExhausted) for w in res.why):
+            self._calm = 0
+            raised = self._budget_boost * 2.0
+            before, self._budget_boost = self.budget_ms(), raised
+            if self.budget_ms() > before:
+                self._events.emit("replan", f"replans run out of their {budget_ms:.0f} ms budget with no verified "
+                                            f"plan: budget raised to {self.budget_ms():.0f} ms of wall time (this "
+                                            f"machine does not keep a {self._clock.rate:.1f}x clock), replanning "
+                                            "less often")
+            else:
+                self._budget_boost = raised / 2.0  # at its ceiling already
+            return
+        if self._budget_boost == 1.0:
+            return
+        self._calm = self._calm + 1 if res.feasible and res.stats.status in ("converged", "trivial") else 0
+        if self._calm >= BUDGET_CALM_REPLANS:
+            self._calm = 0
+            self._budget_boost = max(1.0, self._budget_boost / 2.0)
+            self._events.emit("replan", f"{BUDGET_CALM_REPLANS} replans converged within their budget: budget "
+                                        f"lowered to {self.budget_ms():.0f} ms")
 
     def replan_lead_s(self) -> float:
         """How far ahead (vehicle s) a replan starts: 1.5x the recent worst latency, at least REPLAN_LEAD_S.
@@ -294,7 +336,7 @@ class ReplanLoop:
         0.6 s of vehicle time, against a 0.25 s lead), which would come back late and be discarded.
         """
         recent = self._latency_wall_s[-10:] or [self.budget_ms() / 1e3]
-        return min(REPLAN_LEAD_MAX_S, max(REPLAN_LEAD_S, 1.5 * max(recent) * self._clock.rate))
+        return min(REPLAN_LEAD_MAX_S, max(REPLAN_LEAD_S, LEAD_LATENCY_FACTOR * max(recent) * self._clock.rate))
 
     def first_budget_ms(self) -> float:
         """The first plan's time budget (wall ms): AHEAD_BUDGET_MS, and at the clock's rate no more than
@@ -449,6 +491,8 @@ class ReplanLoop:
             return False
         res = outcome.result
         self.solve_ms.append(res.stats.ms)
+        if not ahead:
+            self._pace(res, budget_ms)
         if self._sensors.note_corridors(res.corridors):
             self.request_now()  # the set of SNs to serve changed: plan again at once
             if np.any((np.asarray(requested) <= 0.0) & (np.asarray(self._sensors.planner_bits()) > 0.0)):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -16,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def _record(tmp_path: Path, events: list[str]) -> Path:
     mission_path = ROOT / "missions" / "paper-no-jamming.json"
     mission = load_mission(mission_path)
-    f = scripted_flight(mission, [(250.0, 50.0, 30.0)])
+    f = scripted_flight(mission, [(60.0, 60.0, 30.0), (250.0, 50.0, 30.0)])  # north of tower1, clear of all
     d = tmp_path / "rec"
     d.mkdir()
     shutil.copy(mission_path, d / "mission.json")
@@ -45,3 +46,10 @@ def test_discarded_and_infeasible_replans_are_counted_from_the_events(tmp_path: 
     assert (r.late_discarded, r.infeasible) == (1, 1)
     row = markdown([r], 5.0).splitlines()[4]
     assert row.startswith("| paper-no-jamming | ardupilot | yes |") and "| 1 / 1 |" in row
+
+
+def test_a_flight_inside_an_obstacle_margin_is_outside_the_bars(tmp_path: Path) -> None:
+    r = judge_record(_record(tmp_path, []), "paper-no-jamming", "px4")
+    assert r.within_bars and r.solve_ms is not None  # the replans after the first plan
+    assert not dataclasses.replace(r, clearance_m=-0.1).within_bars
+    assert dataclasses.replace(r, clearance_m=None).within_bars  # a mission without obstacles
