@@ -1,4 +1,5 @@
-"""Planner benchmark: ``python -m bench.planner [--runs N] [--quick] [--record] [--closed-loop-only]``.
+"""Planner benchmark: ``python -m bench.planner [--runs N] [--quick] [--record | --from-records DIR]``
+(``--closed-loop-only``: the replay alone).
 
 The headline is what flies: the replans of a recorded closed-loop flight of every mission in
 ``missions/`` (the shipped ones and the three-SN long-dwell mission), replayed in sequence
@@ -7,7 +8,9 @@ after each flight's first plan (wall and CPU ms), per mission and pooled, agains
 targets of docs/flight-record.md (p50 <= 10, p95 <= 50, max <= 250 ms). The flights' planner logs
 live in ``bench/results/flights/<mission>/`` (trimmed to what the replay reads, with the mission as
 flown); a missing one is flown first (``companion simulate`` at ``--speedup``, default 1), and
-``--record`` flies them all again, e.g. after the planner or the runtime changed what flies.
+``--record`` flies them all again, e.g. after the planner or the runtime changed what flies;
+``--from-records DIR`` stores instead the flights of a ``bench.closed_loop`` run (``DIR/<mission>-px4``,
+e.g. ``bench/results/records/x1``), so one set of flights is judged there and replayed here.
 
 Details, measured on missions/paper-dynamic-jamming.json (median and p95 over the runs):
 (a) a cold plan (``plan_mission``), (b) one warm replan step (one receding-horizon step
@@ -102,20 +105,42 @@ def record_flight(mission_path: Path, d: Path, *, speedup: float) -> None:
     print(f"flying {mission.name} at speedup {speedup:g} ...", flush=True)
     with tempfile.TemporaryDirectory(prefix="bench-planner-") as tmp:
         rec = fly(mission, Path(tmp), speedup=speedup)
-        log = Path(tmp) / "planner.jsonl"
-        if not log.exists():
-            raise UavdcError(f"{mission.name}: the flight left no planner log ({rec.error or 'no error given'})")
-        lines = [json.dumps(trim_record(json.loads(x)), separators=(",", ":"))
-                 for x in log.read_text().splitlines() if x.strip()]
-        d.mkdir(parents=True, exist_ok=True)
-        (d / "planner.jsonl").write_text("\n".join(lines) + "\n")
-        shutil.copyfile(Path(tmp) / "mission.json", d / "mission.json")
-    s = rec.summary or {}
-    meta = {"mission": mission.name, "speedup": speedup, "completed": rec.completed,
-            "outcome": s.get("outcome") or rec.error, "replans": s.get("replans"),
-            "mission_time_s": s.get("mission_time_s"), "solve_ms_in_flight": s.get("solve_ms"),
-            "wall_s": round(rec.wall_s, 1), "commit": _commit()}
+        keep_flight(Path(tmp), d, speedup=speedup, completed=rec.completed, summary=rec.summary or {},
+                    error=rec.error, wall_s=rec.wall_s)
+
+
+def keep_flight(record: Path, d: Path, *, speedup: float, completed: bool, summary: dict[str, Any],
+                error: str | None = None, wall_s: float | None = None) -> None:
+    """Keep the flight record in ``record`` as a stored flight in ``d``: its planner log trimmed to what the
+    replay reads, the mission as flown and a note of the flight."""
+    log = record / "planner.jsonl"
+    mission = load_mission(record / "mission.json")
+    if not log.exists():
+        raise UavdcError(f"{mission.name}: the flight left no planner log ({error or 'no error given'})")
+    lines = [json.dumps(trim_record(json.loads(x)), separators=(",", ":"))
+             for x in log.read_text().splitlines() if x.strip()]
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "planner.jsonl").write_text("\n".join(lines) + "\n")
+    shutil.copyfile(record / "mission.json", d / "mission.json")
+    meta = {"mission": mission.name, "speedup": speedup, "completed": completed,
+            "outcome": summary.get("outcome") or error, "replans": summary.get("replans"),
+            "mission_time_s": summary.get("mission_time_s"), "solve_ms_in_flight": summary.get("solve_ms"),
+            "latency_ms_in_flight": summary.get("replan_latency_ms"),
+            "wall_s": None if wall_s is None else round(wall_s, 1), "commit": _commit()}
     (d / "flight.json").write_text(json.dumps(meta, indent=1) + "\n")
+
+
+def keep_closed_loop_flights(records: Path, flights: Path = FLIGHTS) -> None:
+    """Store the PX4 flights of a ``bench.closed_loop`` run (``records/<mission>-px4``) for every mission in
+    ``missions/`` that it flew; a mission it did not fly keeps its stored flight."""
+    for path in sorted(MISSIONS_DIR.glob("*.json")):
+        rec = records / f"{path.stem}-px4"
+        if not (rec / "planner.jsonl").exists():
+            print(f"{path.stem}: not in {records}, its stored flight is kept", flush=True)
+            continue
+        summary = json.loads((rec / "summary.json").read_text()) if (rec / "summary.json").exists() else {}
+        keep_flight(rec, flights / path.stem, speedup=float(summary.get("time_scale") or 1.0),
+                    completed=bool(summary.get("completed")), summary=summary)
 
 
 def _commit() -> str | None:
@@ -479,7 +504,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--record", action="store_true", help="fly every mission again before replaying")
     ap.add_argument("--speedup", type=float, default=1.0, help="speed-up of the flights flown (default 1)")
     ap.add_argument("--closed-loop-only", action="store_true", help="only the replay of the recorded flights")
+    ap.add_argument("--from-records", type=Path, default=None, metavar="DIR",
+                    help="store the PX4 flights of a bench.closed_loop run (DIR/<mission>-px4) first")
     args = ap.parse_args(argv)
+    if args.from_records is not None:
+        keep_closed_loop_flights(args.from_records)
     runs = 5 if args.quick else max(args.runs, 1)
     cpu = cpu_model()
     print(f"CPU: {cpu}")

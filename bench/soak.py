@@ -51,6 +51,7 @@ from bench.faultplan import FaultPlan, apply_plan, make_plan
 from bench.flight import FlightRecord
 from bench.judge import flight_timing, starvation_signs
 from bench.runlog import RUNS, Job, RunLog
+from bench.steps import Step, record_steps
 
 __all__ = ["EndState", "Verdict", "classify", "end_state", "main", "render_markdown", "soak_table", "true_clearance_m"]
 
@@ -309,6 +310,9 @@ def soak_row(plan: FaultPlan, rec: FlightRecord, *, speedup: float, setpoint_hz:
     if summary is None:
         with contextlib.suppress(Exception):
             error = f"{error}; last events: {' / '.join(companion_texts(out))}"
+    steps: list[Step] = []
+    with contextlib.suppress(Exception):  # no readable tlog: the verdict says so already
+        steps = record_steps(out)
     verdict = classify(summary, error, end)
     if verdict.state == "obstacle":
         with contextlib.suppress(Exception):
@@ -328,6 +332,9 @@ def soak_row(plan: FaultPlan, rec: FlightRecord, *, speedup: float, setpoint_hz:
         # The link faults are the soak's own: only the setpoint timing says the machine starved.
         "starvation": starvation_signs(summary, setpoint_hz=setpoint_hz, link_faults=True),
         "timing": timing.as_dict() if timing is not None else None,
+        # Setpoint steps above the continuity bar, each with the event that explains it (None: nothing does).
+        "steps": [{"t_s": round(x.t_s, 2), "size_m": round(x.size_m, 3), "explained_by": x.explained_by}
+                  for x in steps],
         "replay": (f"companion simulate {out / 'mission.json'} --out REPLAY --speedup {speedup:g} "
                    f"--autopilot {plan.autopilot}"),
     }
@@ -392,6 +399,8 @@ def soak_table(rows: Sequence[dict[str, Any]], *, speedup: float) -> dict[str, A
         "fault_kinds": dict(kinds),
         "min_clearance_m": min(clearances) if clearances else None,
         "wall_s_total": round(sum(float(r.get("wall_s") or 0.0) for r in rows), 1),
+        "steps": {"over_bar": sum(len(r.get("steps") or []) for r in rows),
+                  "unexplained": sum(1 for r in rows for x in r.get("steps") or [] if x["explained_by"] is None)},
         "rows": rows,
     }
 
@@ -421,6 +430,13 @@ def _faults_cell(r: dict[str, Any]) -> str:
     return "; ".join(parts)
 
 
+def _steps_cell(r: Mapping[str, Any]) -> str:
+    steps = r.get("steps")
+    if steps is None:
+        return "–"  # a row of an earlier version
+    return f"{len(steps)} ({sum(1 for x in steps if x['explained_by'] is None)})"
+
+
 def _num(x: Any, fmt: str) -> str:
     return format(x, fmt) if isinstance(x, int | float) and math.isfinite(x) else "–"
 
@@ -437,15 +453,24 @@ def render_markdown(doc: dict[str, Any]) -> str:
         f"(fault kinds: " + ", ".join(f"{k} {n}" for k, n in sorted(doc["fault_kinds"].items())) + ").",
         "",
         "| seed | mission | autopilot | faults | verdict | state | time [s] | kbit | clearance [m] "
-        "| hold / re-engage / RTL | wall [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| hold / re-engage / RTL | steps > 0.3 m (unexplained) | wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in doc["rows"]:
         f = r["failsafes"]
         lines.append(
             f"| {r['seed']} | {r['mission']} | {r['autopilot']} | {_faults_cell(r)} | {r['verdict']} | {r['state']} "
             f"| {_num(r['mission_time_s'], '.0f')} | {r['bits'] or '–'} | {_num(r['min_clearance_m'], '.1f')} "
-            f"| {f['hold']} / {f['reengage']} / {f['rtl']} | {_num(r['wall_s'], '.0f')} |")
+            f"| {f['hold']} / {f['reengage']} / {f['rtl']} | {_steps_cell(r)} | {_num(r['wall_s'], '.0f')} |")
+    steps = doc.get("steps")
+    if steps is not None:
+        lines += ["", f"Setpoint steps above the continuity bar (0.3 m): {steps['over_bar']}, of which "
+                      f"{steps['unexplained']} with no guard stop, fall-back, hold or stream stall in the record "
+                      "from 5 s before to 1 s after."]
+        for r in doc["rows"]:
+            for x in r.get("steps") or []:
+                if x["explained_by"] is None:
+                    lines.append(f"- seed {r['seed']}: {x['size_m']:.2f} m at t = {x['t_s']:.1f} s, unexplained")
     other = [r for r in doc["rows"] if r["verdict"] != "completed"]
     if other:
         lines += ["", "Flights that did not complete:", ""]

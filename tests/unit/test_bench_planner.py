@@ -98,3 +98,23 @@ def test_a_stored_flight_is_replayed_without_flying(tmp_path: Path, monkeypatch:
     assert f.log == d / "planner.jsonl" and f.meta["completed"] is True
     with pytest.raises(AssertionError, match="flown again"):
         bp.stored_flight(MISSION_PATH, record=True, speedup=1.0, flights=tmp_path)
+
+
+def test_a_closed_loop_run_s_px4_flights_become_the_stored_flights(tmp_path: Path) -> None:
+    mission = load_mission(MISSION_PATH)
+    rec = tmp_path / "records" / f"{MISSION_PATH.stem}-px4"
+    rec.mkdir(parents=True)
+    (rec / "mission.json").write_text(MISSION_PATH.read_text())
+    rows = planner_log(mission, scripted_flight(mission, [(250.0, 80.0, 30.0)]))
+    (rec / "planner.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (rec / "summary.json").write_text(json.dumps({"completed": True, "time_scale": 1.0, "replans": len(rows),
+                                                  "replan_latency_ms": {"p50": 9.0, "p95": 20.0, "max": 40.0}}))
+    flights = tmp_path / "flights"
+    bp.keep_closed_loop_flights(tmp_path / "records", flights)
+    (stored,) = flights.iterdir()  # the missions the run did not fly are left alone
+    assert stored.name == MISSION_PATH.stem
+    meta = json.loads((stored / "flight.json").read_text())
+    assert meta["completed"] is True and meta["speedup"] == 1.0 and meta["latency_ms_in_flight"]["p50"] == 9.0
+    kept = [json.loads(x) for x in (stored / "planner.jsonl").read_text().splitlines()]
+    assert [r["t_s"] for r in kept] == [r["t_s"] for r in rows]
+    assert load_mission(stored / "mission.json").name == mission.name

@@ -152,6 +152,20 @@ def test_failsafe_counts_and_table() -> None:
     assert doc["verdicts"] == {"completed": 1, "safe": 1} and [r["seed"] for r in doc["rows"]] == [0, 1]
     md = render_markdown(doc)
     assert "| 0 |" in md and "companion simulate x" in md and "1 completed, 1 in a safe state, 0 unsafe" in md
+    assert doc["steps"] == {"over_bar": 0, "unexplained": 0} and "| – |" in md  # rows without steps: earlier runs
+
+
+def test_the_table_counts_setpoint_steps_and_lists_the_unexplained_ones() -> None:
+    p = make_plan(3)
+    steps = [{"t_s": 40.0, "size_m": 3.1, "explained_by": "failsafe: back in control (OFFBOARD)"},
+             {"t_s": 61.25, "size_m": 0.8, "explained_by": None}]
+    row = {"seed": 3, "mission": p.mission, "autopilot": p.autopilot, "kinds": list(p.kinds()), "plan": p.to_json(),
+           "verdict": "completed", "state": "DONE", "reason": "r", "mission_time_s": 50.0, "bits": "1/1",
+           "min_clearance_m": 2.5, "failsafes": failsafe_counts([]), "wall_s": 10.0, "replay": "x", "steps": steps}
+    doc = soak_table([row], speedup=5.0)
+    assert doc["steps"] == {"over_bar": 2, "unexplained": 1}
+    md = render_markdown(doc)
+    assert "| 2 (1) |" in md and "- seed 3: 0.80 m at t = 61.2 s, unexplained" in md
 
 
 def test_memory_mission_and_slope_helpers() -> None:
