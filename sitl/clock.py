@@ -51,6 +51,13 @@ class RealClock:
     def unix_epoch_s(self) -> float:
         return self._epoch0 + self.now_s()
 
+    def pause(self, sim_s: float) -> None:
+        """Hold simulated time back by ``sim_s`` (≥ 0): from now on it reads ``sim_s`` less, as if the
+        simulation had paused that long (a host that froze; see ``Sitl._tick``)."""
+        if not sim_s >= 0:
+            raise ValueError("a pause is a non-negative number of simulated seconds")
+        self._t0 += sim_s / self.speedup
+
     def wall_delay_s(self, t_s: float) -> float:
         """Wall seconds until the simulated instant ``t_s`` (0 if past)."""
         return max(0.0, (t_s - self.now_s()) / self.speedup)

@@ -17,6 +17,7 @@ simulated time; faults (:mod:`sitl.faults`) apply per datagram and direction.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import heapq
 import itertools
@@ -44,6 +45,13 @@ _MIN_WALL_TICK_S = 0.002
 # Simulated seconds the simulation may lag its clock before datagrams count as received during a stall of this
 # process (see Sitl._replay_backlog); a normal tick lags by a physics step or two.
 BACKLOG_AFTER_S = 0.1
+# A stall of this process longer than PAUSE_AFTER_WALL_S of wall time (and twice BACKLOG_AFTER_S of simulated
+# time), over which its peers sent less than FROZEN_PEER_SHARE of what they had been sending, is a frozen host:
+# the peers were stopped with us. The simulation then pauses for it rather than catching up (see Sitl._tick).
+# The peers' rate is measured over the last RX_RATE_WINDOW_S simulated seconds of arrivals.
+PAUSE_AFTER_WALL_S = 0.05
+FROZEN_PEER_SHARE = 0.25
+RX_RATE_WINDOW_S = 2.0
 _MAX_PEERS = 16
 _RCVBUF_BYTES = 4 * 1024 * 1024
 
@@ -122,6 +130,7 @@ class Sitl:
         self._task: asyncio.Task[None] | None = None
         self._inbox: list[tuple[float, int, mavlink.MAVLink_message]] = []
         self._backlog: list[tuple[float, mavlink.MAVLink_message]] = []  # (latency, message) received while stalled
+        self._arrivals: collections.deque[float] = collections.deque()  # simulated times of datagrams on time
         self._seq = itertools.count()
         self._entered = False
         self._stopped = asyncio.Event()
@@ -252,13 +261,39 @@ class Sitl:
                 await asyncio.sleep(max(_MIN_WALL_TICK_S, core.dt_s / self.speedup))
 
     def _tick(self, now: float) -> None:
-        """Advance the simulation to ``now``, each queued message handled at the physics step it arrives in."""
+        """Advance the simulation to ``now``, each queued message handled at the physics step it arrives in.
+
+        After a stall of this process the simulation catches up in fixed steps, the datagrams queued meanwhile
+        spread over the stall (:meth:`_replay_backlog`): its peers kept their timeline, so the vehicle must keep
+        it too. But when the peers were silent through the stall, the whole host froze, them with us (a VM
+        descheduled, a suspended laptop): catching up would fly the vehicle through the freeze on the last
+        setpoint, and PX4's offboard-loss timeout would expire in the catch-up, a fall-back no vehicle flown
+        in real time has. The simulation pauses for such a freeze instead (counted ``paused_ms``), as a
+        lockstep simulator does when the host cannot keep up; the vehicle clock the peers see paused with it.
+        """
         core = self.core
+        lag_s = now - core.t_s
+        # Past twice the backlog's threshold, most of what the peers sent over the lag is in the backlog.
+        if isinstance(self.clock, RealClock) and lag_s > max(2.0 * BACKLOG_AFTER_S, PAUSE_AFTER_WALL_S * self.speedup):
+            expected = self._peer_rate_hz() * lag_s
+            if len(self._backlog) < FROZEN_PEER_SHARE * expected or expected < 1.0:
+                pause_s = lag_s - core.dt_s
+                self.clock.pause(pause_s)
+                now = self.clock.now_s()
+                self._count("pauses")
+                self._count("paused_ms", round(1e3 * pause_s))
         self._replay_backlog(now)
         while self._inbox and self._inbox[0][0] <= now:
             self._send(core.advance_to(self._inbox[0][0]))
             self._deliver_inbox(core.t_s + core.dt_s)  # within the step now running
         self._send(core.advance_to(now))
+
+    def _peer_rate_hz(self) -> float:
+        """Datagrams per simulated second the peers sent over the last RX_RATE_WINDOW_S (0: not known)."""
+        arrivals = self._arrivals
+        if len(arrivals) < 2 or arrivals[-1] - arrivals[0] <= 0.0:
+            return 0.0
+        return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
 
     def _replay_backlog(self, now: float) -> None:
         """Datagrams that arrived while this process was stalled (a loaded host stopped it), spread over the stall.
@@ -323,7 +358,11 @@ class Sitl:
             delay = self.faults.delay_s()
             if self.clock.now_s() - self.core.t_s > BACKLOG_AFTER_S:
                 self._backlog.append((delay, msg))  # received during a stall of ours: replayed over it
-            elif delay > 0:
+                continue
+            self._arrivals.append(self.core.t_s)
+            while self._arrivals[-1] - self._arrivals[0] > RX_RATE_WINDOW_S:
+                self._arrivals.popleft()
+            if delay > 0:
                 heapq.heappush(self._inbox, (self.core.t_s + delay, next(self._seq), msg))
             else:
                 self._handle(msg)

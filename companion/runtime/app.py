@@ -171,7 +171,7 @@ class Companion:
             vehicle.link, (cfg.target_system, AUTOPILOT_COMPONENT), self.guard, vehicle.frame_map,
             clock=self.clock.now, boot_ms=self.clock.boot_ms, rate_hz=self.mission.planner.setpoint_hz,
             time_scale=cfg.time_scale, on_guard=lambda reason: replan.on_guard(reason),
-            vehicle_position=vehicle.view.vehicle_xyh,
+            vehicle_position=vehicle.view.vehicle_xyh, resync=self.clock,
         )
         replan = ReplanLoop(planned, clock=self.clock, control=self.control, view=vehicle.view,
                             sensors=self.sensors, jammers=svc.jammers, worker=worker,

@@ -55,7 +55,7 @@ from companion.runtime.clock import VehicleClock
 from companion.runtime.config import RuntimeConfig
 from companion.runtime.control import FLYING, ControlEvent, FlightControl
 from companion.runtime.phases import Phase
-from companion.runtime.setpoints import HoldSource, SplineSource
+from companion.runtime.setpoints import FREEZE_WALL_S, HoldSource, SplineSource
 from companion.runtime.vehicle import Flight
 from uavdc.errors import LinkError, UavdcError
 from uavdc.mission import Mission
@@ -178,10 +178,17 @@ class Failsafes:
 
     async def _watch(self) -> None:
         view = self._flight.vehicle.view
+        loop = asyncio.get_running_loop()
         while True:
-            await asyncio.sleep(self._clock.wall_s(WATCHDOG_PERIOD_S))
+            period_wall_s = self._clock.wall_s(WATCHDOG_PERIOD_S)
+            due = loop.time() + period_wall_s
+            await asyncio.sleep(period_wall_s)
             self._note_stalls()
             self._note_telemetry_hole()
+            if loop.time() - due > FREEZE_WALL_S:
+                # Back from a freeze of this process: what the vehicle sent meanwhile is still unread in the
+                # socket, so the telemetry's age says nothing yet. Judged at the next tick, once read.
+                continue
             age = view.telemetry_age_s()
             if self._control.phase in (Phase.DONE, Phase.ABORT):
                 continue
@@ -209,11 +216,14 @@ class Failsafes:
         """Our own stalls of about the offboard-loss timeout are events (a loaded board says so)."""
         streamer = self._flight.streamer
         timeout = self.rule.timeout_s
-        for gap in streamer.gaps_since(self._stalls_seen_t):
+        # Each gap once, by its end: not by the clock's time now, which steps back after a pause of the vehicle's
+        # clock (companion.runtime.clock), when the gaps just seen would be seen again.
+        gaps = [g for g in streamer.gaps_since(self._stalls_seen_t) if g.end_t_s > self._stalls_seen_t]
+        for gap in gaps:
             if gap.length_s >= GAP_FRACTION * timeout:
                 self._events.emit("setpoints", f"our setpoint stream stalled for {gap.length_s:.2f} s (the "
                                                f"autopilot gives up after {timeout:g} s)")
-        self._stalls_seen_t = self._clock.now()
+        self._stalls_seen_t = max([self._stalls_seen_t, *(g.end_t_s for g in gaps)])
 
     def _note_telemetry_hole(self) -> None:
         """A jump of the vehicle's clock between two ticks' latest positions is a hole in what it told us."""

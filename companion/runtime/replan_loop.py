@@ -113,6 +113,8 @@ STALL_AFTER_S = 3.0
 # trusted (the vehicle clock resynchronises on a jump of 5 s x the speed-up).
 MEASURED_AGE_MAX_S = 5.0
 WATCH_PERIOD_S = 0.1  # vehicle s between checks of the plan's age and of its verified horizon
+SETTLE_POLL_S = 0.05  # vehicle s between looks at an unsettled clock (companion.runtime.clock) before replanning
+SETTLE_WAIT_MAX_S, SETTLE_WAIT_STEP_S = 0.5, 0.005  # wall s: how long a finished replan waits for it, and how often
 # The first plan (the whole mission, without a replan's budget) has AHEAD_BUDGET_MS of wall time, no more than
 # AHEAD_LEAD_MAX_S / AHEAD_LEAD_FACTOR of vehicle time at a sped-up clock; it starts AHEAD_LEAD_FACTOR times its
 # budget ahead, from a state this slow (the hover after the climb).
@@ -240,7 +242,11 @@ class ReplanLoop:
             self._now.clear()
             wait_s = period
             try:
-                if self._control.may_replan:
+                if not self._clock.settled:
+                    # After a freeze the clock is judging whether the vehicle paused with us: a start taken now
+                    # would be an extrapolated time, and the divergence measured against it a false one.
+                    wait_s = SETTLE_POLL_S
+                elif self._control.may_replan:
                     await self.replan_once()
                 elif (due := self.climb_ahead_due()) is not None:
                     if due.ask_s <= self._clock.now():
@@ -481,6 +487,7 @@ class ReplanLoop:
             # Only the replans' latency sets the lead (the first plan's would set it for ten replans).
             self._latency_wall_s = [*self._latency_wall_s[-19:], loop.time() - t_sent]
         self.replans += 1
+        await self._until_settled()
         if isinstance(outcome, ReplanFailure):
             self.replans_failed += 1
             self._events.emit("replan", f"failed: {outcome.reason}; keeping the last trajectory")
@@ -513,6 +520,14 @@ class ReplanLoop:
         self._log.record(start, res, jammers, outcome, tracked=tracked, bits_remaining=self._sensors.bits_remaining(),
                          bits_requested=requested, adopted=adopted, ahead=ahead, pacing=pacing)
         return adopted
+
+    async def _until_settled(self) -> None:
+        """Wait (SETTLE_WAIT_MAX_S of wall at most) while the clock judges a freeze: a plan handed over at an
+        extrapolated time would switch in the vehicle's future, and the clock would step back before it."""
+        for _ in range(math.ceil(SETTLE_WAIT_MAX_S / SETTLE_WAIT_STEP_S)):
+            if self._clock.settled:
+                return
+            await asyncio.sleep(SETTLE_WAIT_STEP_S)
 
     def _adopt(self, res: PlanResult, start: VehicleState) -> bool:
         """Hand the setpoint stream over to ``res`` (blended when it does not start in the commanded state)."""

@@ -15,6 +15,14 @@ of about its offboard-loss timeout fell back because of *us*, not because of a p
 (:mod:`companion.runtime.failsafes`). Nothing heavy runs on the event loop beside it
 (measured: every other callback of a flight takes at most a few ms of CPU; the planner
 is a separate, lower-priority process), so its gaps are the CPU the machine gave us.
+
+A stream loop that comes back more than ``FREEZE_WALL_S`` late was frozen with its process
+(stopped, or the whole host descheduled). The vehicle's clock may have paused with it (a
+simulator on the same host), so the time the runtime clock extrapolates is not to be trusted
+until it has heard the vehicle again: the stream tells the clock (:class:`ClockResync`) and,
+until the clock has settled (``RESYNC_HOLD_MAX_WALL_S`` at most), sends its last setpoint
+again, as it was (the autopilot keeps a live stream and a command it already had), rather
+than one evaluated seconds ahead of the vehicle.
 """
 
 from __future__ import annotations
@@ -49,6 +57,8 @@ __all__ = [
 TYPE_MASK_POS_VEL_ACC_YAW = 2048
 GAP_RECORD_S = 0.2  # vehicle s between two setpoints (10 ticks at 50 Hz) worth remembering as a gap
 GAPS_KEPT = 512
+FREEZE_WALL_S = 0.1  # wall s: a stream loop back this late was frozen with its process
+RESYNC_HOLD_MAX_WALL_S = 0.5  # wall s the stream holds its last setpoint at most after a freeze
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,6 +78,14 @@ class Commanded:
     v: Vec3
     a: Vec3
     yaw_rad: float
+
+
+class ClockResync(Protocol):
+    """The runtime clock's side of a freeze (:class:`~companion.runtime.clock.VehicleClock`)."""
+
+    def expect_resync(self) -> None: ...
+    @property
+    def settled(self) -> bool: ...
 
 
 class Sender(Protocol):
@@ -99,6 +117,7 @@ class SetpointStreamer:
         on_guard: Callable[[str], None] | None = None,
         interval_window: int = 200_000,
         vehicle_position: Callable[[], Vec3 | None] | None = None,
+        resync: ClockResync | None = None,
     ) -> None:
         self._link = link
         self._target = target
@@ -107,6 +126,8 @@ class SetpointStreamer:
         self._clock = clock
         self._boot_ms = boot_ms
         self._period_wall_s = 1.0 / (rate_hz * time_scale)
+        self._resync = resync
+        self.freezes = 0  # times the stream loop came back frozen
         self._on_guard = on_guard
         # Where the vehicle is (mission frame), for the guard's check of the way to the setpoint.
         self._vehicle_position = vehicle_position
@@ -149,9 +170,21 @@ class SetpointStreamer:
         """The stream loop: absolute deadlines so the rate does not drift; skips ticks it missed."""
         loop = asyncio.get_running_loop()
         next_t = loop.time()
+        hold_until: float | None = None  # wall s: after a freeze, the last setpoint again until the clock settles
         while True:
+            now = loop.time()
+            if now - next_t > FREEZE_WALL_S and self._resync is not None:
+                self.freezes += 1
+                self._resync.expect_resync()
+                hold_until = now + RESYNC_HOLD_MAX_WALL_S
+            if hold_until is not None and (self._resync is None or self._resync.settled or now >= hold_until):
+                hold_until = None
             if self.enabled and self.source is not None:
-                await self._tick(loop.time())
+                last = self.commanded
+                if hold_until is None or last is None or self.last_sent_t_s is None:
+                    await self._tick(now)
+                else:
+                    await self._send(last.t_s, last.p, last.v, last.a, now)
             next_t += self._period_wall_s
             now = loop.time()
             if next_t < now:  # late (a long GC pause or an overloaded machine): resynchronise, no burst
@@ -161,6 +194,10 @@ class SetpointStreamer:
     async def _tick(self, wall_s: float) -> None:
         assert self.source is not None
         t = self._clock()
+        if self.last_sent_t_s is not None and t < self.last_sent_t_s:
+            # The clock stepped back (a pause of the vehicle's clock, judged after a freeze): stamps stay in order,
+            # and the stream holds at its last time until the vehicle's time has caught up with it.
+            t = self.last_sent_t_s
         try:
             p, v, a = self.source.at(t)
         except Exception as exc:  # a broken source must not stop the stream: hold instead

@@ -40,6 +40,7 @@ class FakeClock:
         self.t = t
         self.time_scale = 1.0
         self.rate = 1.0  # vehicle s per wall s
+        self.settled = True  # no freeze being judged (companion.runtime.clock)
 
     def now(self) -> float:
         return self.t

@@ -373,3 +373,13 @@ async def test_a_mode_is_not_judged_while_the_vehicle_is_handed_over() -> None:
         h.vehicle.now = POSCTL
         await asyncio.sleep(h.clock.wall_s(3.0))
     assert h.control.phase is Phase.LAND and h.control.pilot is None
+
+
+async def test_a_stall_is_one_event_even_when_the_clock_steps_back_behind_its_end() -> None:
+    # A gap stamped by a clock that then stepped back (a pause of the vehicle's clock judged after a freeze) ends
+    # in what is now the future: it was reported at every watchdog tick until the clock had passed it again.
+    async with _Harness() as h:
+        h.streamer.gaps = [StreamGap(end_t_s=h.clock.now() + 2.0, length_s=1.5)]
+        await h.until(lambda: h.texts("setpoints"))
+        await asyncio.sleep(h.clock.wall_s(0.5))
+    assert h.texts("setpoints") == ["our setpoint stream stalled for 1.50 s (the autopilot gives up after 1 s)"]
