@@ -40,6 +40,7 @@ RESYNC_JUMP_S = 5.0
 # Wall seconds of stamps the rate is measured over, and the least span that gives a rate at all.
 RATE_WINDOW_S = 2.0
 RATE_MIN_SPAN_S = 0.5
+RATE_END_SHARE = 0.25  # the rate's end points: the fastest-travelled stamp of each end of the window this wide
 # The measured rate is trusted within these multiples of the nominal one (a frozen or racing clock is a fault).
 RATE_BOUNDS = (0.02, 1.5)
 REFIT_EVERY = 8  # stamps between full refits of the window (in between, a stamp can only tighten the offset)
@@ -48,7 +49,7 @@ REFIT_EVERY = 8  # stamps between full refits of the window (in between, a stamp
 SILENCE_WALL_S = 0.1
 SLIP_SETTLE_WALL_S = 0.02
 SLIP_SETTLE_STAMPS = 3
-SLIP_MIN_WALL_S = 0.05
+SLIP_MIN_WALL_S = 0.02
 SLIP_MAX_PACE = 2.0  # stamps judged advance at most this many times the clock's rate (faster: a queue drained)
 
 
@@ -169,15 +170,22 @@ class VehicleClock:
         self._last_now = float("-inf")
 
     def _fit(self) -> None:
-        """Rate from the window's first and last stamps (both at their fastest-travelled bound); offset from
-        the largest stamp − rate·wall in the window (the stamp that travelled fastest)."""
+        """Rate from the fastest-travelled stamp (the largest stamp − rate·wall) of the window's first and of its
+        last RATE_END_SHARE; offset from the fastest-travelled stamp of the whole window.
+
+        Not the window's first and last stamps: one of them may have travelled slowly, read late from a queue
+        that built up while this process was frozen, and a rate fitted to it ran 17 % fast for two seconds."""
         self._since_fit = 0
-        w0, v0 = self._stamps[0]
-        w1, v1 = self._stamps[-1]
+        stamps = self._stamps
+        w0, w1 = stamps[0][0], stamps[-1][0]
         if w1 - w0 >= RATE_MIN_SPAN_S:
-            lo, hi = RATE_BOUNDS
-            self._rate = min(max((v1 - v0) / (w1 - w0), lo * self.time_scale), hi * self.time_scale)
-        self._offset = max(v - self._rate * w for w, v in self._stamps)
+            edge, rate = RATE_END_SHARE * (w1 - w0), self._rate
+            wa, va = max((s for s in stamps if s[0] <= w0 + edge), key=lambda s: s[1] - rate * s[0])
+            wb, vb = max((s for s in stamps if s[0] >= w1 - edge), key=lambda s: s[1] - rate * s[0])
+            if wb > wa:
+                lo, hi = RATE_BOUNDS
+                self._rate = min(max((vb - va) / (wb - wa), lo * self.time_scale), hi * self.time_scale)
+        self._offset = max(v - self._rate * w for w, v in stamps)
 
     def boot_ms(self) -> int:
         return max(0, int(self.now() * 1000.0))

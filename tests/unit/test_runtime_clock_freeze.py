@@ -167,3 +167,20 @@ async def test_a_clock_that_steps_back_never_takes_the_stamps_back() -> None:
     now[0] = 50.1
     await s._tick(0.04)
     assert [m.time_boot_ms for m in sender.sent] == [50000, 50000, 50100]
+
+
+def test_stale_stamps_of_a_drained_queue_never_set_the_rate() -> None:
+    c, wall = _clock()
+    v = _stream(c, wall, 10.0, 1.0)
+    wall[0] += 0.3  # we were frozen; the vehicle ran on, its first 1.5 s of stamps waited in the socket
+    for k in range(1, 76):  # drained over 30 ms of wall, oldest first
+        wall[0] += 0.0004
+        c.observe_boot_ms(round((v + k * K * STAMP_WALL_S) * 1000))
+    v += 3.0 + K * 0.03
+    worst_rate, worst_ahead = 0.0, 0.0
+    for _ in range(30):  # 3 s of wall: the drained stamps pass through the rate's 2 s window
+        v = _stream(c, wall, v, 0.1)
+        worst_rate = max(worst_rate, abs(c.rate / K - 1.0))
+        worst_ahead = max(worst_ahead, abs(c.now() - v))
+    assert worst_rate < 0.02
+    assert worst_ahead < 0.1  # vehicle s: 10 ms of wall at 10x
