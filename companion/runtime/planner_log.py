@@ -82,6 +82,8 @@ class PlannerLog:
             "bits_requested": bits_requested.tolist(),  # what the planner was asked for (skipped SNs = 0)
         }
         if pacing is not None:
-            doc |= {"latency_ms": round(pacing.latency_ms, 3), "budget_ms": round(pacing.budget_ms, 3),
+            # worker_ms: the worker's own wall time for the request (solve_ms and what the worker did around it).
+            doc |= {"latency_ms": round(pacing.latency_ms, 3), "worker_ms": round(outcome.wall_ms, 3),
+                    "budget_ms": round(pacing.budget_ms, 3),
                     "lead_s": round(pacing.lead_s, 3), "clock_rate": round(pacing.clock_rate, 4)}
         self._stream.write(json.dumps(doc, allow_nan=False) + "\n")

@@ -218,7 +218,7 @@ class ReplanFailure:
 @dataclass(frozen=True, slots=True)
 class ReplanOutcome:
     result: PlanResult
-    wall_ms: float  # CPU-side time in the worker
+    wall_ms: float  # the worker process's own wall time for the request (the planner's solve and around it)
 
 
 @dataclass(frozen=True, slots=True)

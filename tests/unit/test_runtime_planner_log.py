@@ -71,5 +71,6 @@ def test_without_a_record_directory_nothing_is_written() -> None:
 def test_a_paced_replan_record_ends_with_its_latency_budget_lead_and_clock_rate() -> None:
     line = _record(None, ReplanFailure("planner process died", 3.25),
                    pacing=ReplanPacing(budget_ms=50.0, lead_s=1.23456, clock_rate=9.87654, latency_ms=4.56789))
-    assert line.endswith("\"bits_requested\": [1000.0, 0.0], \"latency_ms\": 4.568, \"budget_ms\": 50.0, "
+    assert line.endswith("\"bits_requested\": [1000.0, 0.0], \"latency_ms\": 4.568, \"worker_ms\": 3.25, "
+                         "\"budget_ms\": 50.0, "
                          "\"lead_s\": 1.235, \"clock_rate\": 9.8765}\n")
