@@ -519,6 +519,10 @@ def main(argv: list[str] | None = None) -> int:
     doc: dict[str, Any] = {"cpu": cpu, "replan_closed_loop": loop}
     if not args.closed_loop_only:
         doc.update(single_step(runs, quick=args.quick))
+    elif OUT.exists():
+        # The replay alone: the detail measurements of the last full run stay, marked as such.
+        kept = {k: v for k, v in json.loads(OUT.read_text()).items() if k not in doc}
+        doc.update(kept, details_from_an_earlier_run=bool(kept))
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(doc, indent=1) + "\n")
     print(f"-> {OUT.relative_to(ROOT)}")
