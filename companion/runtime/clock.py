@@ -51,6 +51,7 @@ SLIP_SETTLE_WALL_S = 0.02
 SLIP_SETTLE_STAMPS = 3
 SLIP_MIN_WALL_S = 0.02
 SLIP_MAX_PACE = 2.0  # stamps judged advance at most this many times the clock's rate (faster: a queue drained)
+SLIP_SETTLE_MAX_WALL_S = 0.5  # wall s after which stamps that never came at the clock's pace end the judging
 
 
 class VehicleClock:
@@ -68,6 +69,7 @@ class VehicleClock:
         self.resyncs = 0
         self.slips = 0
         self._settling: list[tuple[float, float]] | None = None  # stamps since a silence, until judged
+        self._settling_since = 0.0  # wall s the judging began
         self._resync_expected = False  # told this process was frozen: the next stamps are judged alone
 
     def local_s(self) -> float:
@@ -114,7 +116,7 @@ class VehicleClock:
                 self.resyncs += 1
                 self._reset()
             elif self._settling is None and (self._resync_expected or wall - self._stamps[-1][0] > SILENCE_WALL_S):
-                self._settling = []
+                self._settling, self._settling_since = [], wall
             self._resync_expected = False
         self._stamps.append((wall, vehicle))
         while self._stamps and wall - self._stamps[0][0] > RATE_WINDOW_S:
@@ -134,6 +136,9 @@ class VehicleClock:
             if (len(self._settling) >= SLIP_SETTLE_STAMPS and span_s >= SLIP_SETTLE_WALL_S
                     and self._pace(self._settling) <= SLIP_MAX_PACE):
                 self._judge_slip(self._settling)
+            elif wall - self._settling_since > SLIP_SETTLE_MAX_WALL_S:
+                # Never at the clock's pace (a rate estimate far off): no slip judged, the clock refits instead.
+                self._settling = None
             return
         self._since_fit += 1
         if self._offset is None or self._since_fit >= REFIT_EVERY:

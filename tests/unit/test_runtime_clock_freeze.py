@@ -184,3 +184,14 @@ def test_stale_stamps_of_a_drained_queue_never_set_the_rate() -> None:
         worst_ahead = max(worst_ahead, abs(c.now() - v))
     assert worst_rate < 0.02
     assert worst_ahead < 0.1  # vehicle s: 10 ms of wall at 10x
+
+
+def test_stamps_that_never_come_at_the_clock_s_pace_end_the_judging_without_a_slip() -> None:
+    c, wall = _clock()
+    v = _stream(c, wall, 10.0, 1.0)
+    c.expect_resync()
+    for _ in range(400):  # 0.8 s of stamps at 3x the clock's rate (a vehicle clock far faster than estimated)
+        wall[0] += STAMP_WALL_S
+        v += 3 * K * STAMP_WALL_S
+        c.observe_boot_ms(round(v * 1000))
+    assert c.settled and c.slips == 0 and c.resyncs == 0  # not held back for good, and not by a reset
