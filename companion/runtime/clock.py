@@ -130,11 +130,12 @@ class VehicleClock:
             # Stamps that come faster than the clock runs are a queue being drained (it built up while this
             # process was frozen, its newest datagrams perhaps dropped by a full socket): they are judged by
             # what comes after them, at the clock's own pace.
-            while len(self._settling) > SLIP_SETTLE_STAMPS and self._pace(self._settling) > SLIP_MAX_PACE:
+            pace = self._pace(self._settling)
+            while len(self._settling) > SLIP_SETTLE_STAMPS and pace > SLIP_MAX_PACE:
                 self._settling.pop(0)
+                pace = self._pace(self._settling)
             span_s = wall - self._settling[0][0]
-            if (len(self._settling) >= SLIP_SETTLE_STAMPS and span_s >= SLIP_SETTLE_WALL_S
-                    and self._pace(self._settling) <= SLIP_MAX_PACE):
+            if len(self._settling) >= SLIP_SETTLE_STAMPS and span_s >= SLIP_SETTLE_WALL_S and pace <= SLIP_MAX_PACE:
                 self._judge_slip(self._settling)
             elif wall - self._settling_since > SLIP_SETTLE_MAX_WALL_S:
                 # Never at the clock's pace (a rate estimate far off): no slip judged, the clock refits instead.
