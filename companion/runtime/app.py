@@ -36,6 +36,7 @@ from typing import Any
 from companion.estimation.tracker import JammerTracker
 from companion.link.clock import LinkClock
 from companion.link.connection import MavConnection
+from companion.runtime.capability import PLAN_SHARE, SpeedVerdict, TopSpeedWatch
 from companion.runtime.clock import VehicleClock
 from companion.runtime.commands import OperatorCommands
 from companion.runtime.config import RuntimeConfig
@@ -99,6 +100,7 @@ class Companion:
         self._services: _Services | None = None
         self._flight: Flight | None = None
         self._worker: PlannerWorker | None = None
+        self._envelope: FlightEnvelope | None = None  # the vehicle's, lowered to what it demonstrably flies
         self._commands = OperatorCommands(self.control, self._spawn)
         self._group: asyncio.TaskGroup | None = None
         self._tasks: list[asyncio.Task[Any]] = []
@@ -177,12 +179,16 @@ class Companion:
                             sensors=self.sensors, jammers=svc.jammers, worker=worker,
                             streamer=streamer, planner_log=svc.planner_log)
         flight = self._flight = Flight(vehicle, streamer, replan, planned)
+        self._envelope = vehicle.envelope
         self.streamer = streamer
+        watch = TopSpeedWatch(clock=self.clock, control=self.control, view=vehicle.view, stream=streamer,
+                              on_verdict=lambda verdict: self._slower(flight, verdict))
         failsafes = Failsafes(planned, cfg, clock=self.clock, control=self.control, flight=flight,
                               spawn=self._spawn, parameters=lambda: vehicle.params)
         self._spawn(streamer.run(), "setpoints")
         self._spawn(failsafes.run(), "watchdog")
         self._spawn(replan.run(), "replan")
+        self._spawn(watch.run(), "top-speed")
         # The first replan after take-off must be a warm one. Starting the worker (its interpreter, the
         # imports, the solver structures) takes seconds on a small board, and the climb can be shorter
         # than that (at a speed-up, or a low take-off height): so it plans once on the ground, before arming.
@@ -193,6 +199,18 @@ class Companion:
             self.events.emit("planner", f"the planner did not answer within {cfg.ready_timeout_s:g} s; "
                                         "taking off with a cold planner")
         return flight
+
+    def _slower(self, flight: Flight, verdict: SpeedVerdict) -> None:
+        """The vehicle flies slower than it is asked to: plan within what it flew from now on (an event; the
+        record's envelope says it)."""
+        if self._envelope is None:
+            return
+        lowered = self._envelope.slower(verdict.plan_mps, f"demonstrated {verdict.flown_mps:.1f} m/s × {PLAN_SHARE:g}")
+        if lowered is self._envelope:
+            return
+        self._envelope = lowered
+        self.events.emit("limits", f"{verdict.describe()}: planning within {lowered.v_xy_mps:.1f} m/s from now")
+        self._spawn(flight.replan.retarget(lowered.apply(self.mission)), "retarget")
 
     def _require(self) -> _Services:
         if self._services is None:
@@ -245,7 +263,7 @@ class Companion:
     @property
     def envelope(self) -> FlightEnvelope | None:
         """The limits the flight is planned within (the mission's cut to the autopilot's); None before PREFLIGHT."""
-        return None if self._flight is None else self._flight.vehicle.envelope
+        return self._envelope
 
     @property
     def tracker(self) -> JammerTracker | None:

@@ -136,6 +136,16 @@ def _replan_in_worker(
     return result, None, (time.perf_counter() - t0) * 1e3
 
 
+def _retarget_in_worker(mission_json: str) -> tuple[None, str | None, float]:
+    """The planner built anew for ``mission_json`` (the same mission within other limits); its kept plans go."""
+    t0 = time.perf_counter()
+    try:
+        _init_worker(mission_json)
+    except Exception as exc:  # the old planner stays: better the old limits than none
+        return None, f"planner not rebuilt: {type(exc).__name__}: {exc}", (time.perf_counter() - t0) * 1e3
+    return None, None, (time.perf_counter() - t0) * 1e3
+
+
 class _WorkerSide:
     """The worker's end of the pipe: one lock for the answers and the heartbeat thread's beats."""
 
@@ -186,17 +196,24 @@ def _worker_main(conn: multiprocessing.connection.Connection, parent_pid: int, n
     side.send(("ready", os.getpid()))
     while True:
         try:
-            req_id, args = conn.recv()
+            req_id, op, args = conn.recv()
         except (EOFError, OSError):
             return
         side.busy_cpu0 = time.process_time()
         side.busy = req_id
-        out = _replan_in_worker(*args)
+        out = _retarget_in_worker(*args) if op is _Op.MISSION else _replan_in_worker(*args)
         side.busy = None
         side.send(("result", req_id, out))
 
 
 # ---------------------------------------------------------------------------------------------- outcomes
+
+
+class _Op(enum.Enum):
+    """What a request asks of the worker."""
+
+    REPLAN = "replan"  # a replan or the plan ahead (:func:`_replan_in_worker`)
+    MISSION = "mission"  # the planner built anew for a mission within other limits (:func:`_retarget_in_worker`)
 
 
 class WorkerFault(enum.StrEnum):
@@ -321,6 +338,7 @@ class _Request:
     id: int
     args: tuple[Any, ...]
     future: asyncio.Future[tuple[PlanResult | None, str | None, float] | ReplanFailure]
+    op: _Op = field(default_factory=lambda: _Op.REPLAN)
     sent_s: float | None = None
     sent_cpu_s: float | None = None  # the worker's CPU (/proc) when it was sent
 
@@ -590,7 +608,7 @@ class PlannerWorker:
                 continue
             try:
                 # A request is a few kB and the worker is idle, reading: this write does not block.
-                proc.conn.send((req.id, req.args))
+                proc.conn.send((req.id, req.op, req.args))
             except (OSError, ValueError) as exc:
                 self._queue.appendleft(req)
                 self._replace(proc, WorkerFault.DIED, f"request not delivered ({exc})")
@@ -646,23 +664,47 @@ class PlannerWorker:
         args = (state, jammers, np.asarray(bits_remaining, float), True, budget_ms, True, forget_newest)
         return await self._request(args, timeout_s)
 
-    async def _request(self, args: tuple[Any, ...], timeout_s: float | None) -> ReplanOutcome | ReplanFailure:
+    async def retarget(self, mission: Mission, *, timeout_s: float | None = None) -> ReplanFailure | None:
+        """Plan ``mission`` from now on: the same mission within other limits (the vehicle flies slower than
+        its envelope allowed). The planner is built anew, so the next replan is a cold one; a worker started
+        later (a replacement) gets ``mission`` too, even when this request fails. None when it took effect.
+        """
+        self._mission_json = mission.model_dump_json()
         if self._threads is not None:
-            return await self._replan_in_thread(args, timeout_s)
+            fut = asyncio.get_running_loop().run_in_executor(self._threads, _retarget_in_worker, self._mission_json)
+            try:
+                _, error, ms = await asyncio.wait_for(fut, timeout_s)
+            except TimeoutError:
+                return ReplanFailure("planner not rebuilt in time", (timeout_s or 0.0) * 1e3, WorkerFault.LATE)
+            return None if error is None else ReplanFailure(error, ms)
+        out = await self._ask(_Op.MISSION, (self._mission_json,), timeout_s)
+        if isinstance(out, ReplanFailure):
+            return out
+        _, error, ms = out
+        return None if error is None else ReplanFailure(error, ms)
+
+    async def _ask(self, op: _Op, args: tuple[Any, ...],
+                   timeout_s: float | None) -> tuple[PlanResult | None, str | None, float] | ReplanFailure:  # fmt: skip
+        """One request to the worker process, answered in order."""
         if self._loop is None:
             return ReplanFailure("planner worker not running", 0.0, WorkerFault.NOT_RUNNING)
         if self._broken is not None:
             return ReplanFailure(self._broken, 0.0, WorkerFault.NOT_RUNNING)
-        req = _Request(next(self._ids), args, self._loop.create_future())
+        req = _Request(next(self._ids), args, self._loop.create_future(), op)
         self._queue.append(req)
         self._pump()
         try:
             # On a timeout (or our cancellation) wait_for cancels the request's future: a request not yet
             # sent is skipped, one in flight is still computed (the worker answers in order) and dropped.
-            out = await asyncio.wait_for(req.future, timeout_s)
+            return await asyncio.wait_for(req.future, timeout_s)
         except TimeoutError:
             late_ms = (timeout_s or 0.0) * 1e3
             return ReplanFailure(f"replan late (> {late_ms:.0f} ms)", late_ms, WorkerFault.LATE)
+
+    async def _request(self, args: tuple[Any, ...], timeout_s: float | None) -> ReplanOutcome | ReplanFailure:
+        if self._threads is not None:
+            return await self._replan_in_thread(args, timeout_s)
+        out = await self._ask(_Op.REPLAN, args, timeout_s)
         if isinstance(out, ReplanFailure):
             return out
         result, error, ms = out

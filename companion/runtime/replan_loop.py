@@ -220,6 +220,19 @@ class ReplanLoop:
         """Where the flown plan's verified part ends (vehicle s; None before the first plan)."""
         return None if self.flown is None else self.flown.verified_until_s
 
+    async def retarget(self, mission: Mission) -> None:
+        """Plan ``mission`` from now on (the same mission within lower limits: the vehicle flies slower than
+        its envelope allowed), at once. The planner starts cold for it; the plans flown until then stay."""
+        failed = await self._worker.retarget(mission)
+        # A worker that died on the request has a successor with the new mission: it is in force either way.
+        self._mission = mission
+        if failed is not None:
+            self._events.emit("planner", f"{failed.reason}; the new limits apply from the next worker")
+        # The planner has no plan to start warm from: the next plan is the whole mission with the first plan's
+        # lead and budget (as when an SN is back), not a bounded replan that would wait for a cold plan.
+        self._ahead_again = True
+        self.request_now()
+
     def request_now(self) -> None:
         """Replan at once rather than at the next period (the situation changed)."""
         self._now.set()

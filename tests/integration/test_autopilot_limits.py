@@ -17,11 +17,13 @@ import pytest
 from pymavlink import mavutil
 
 from companion.link.connection import MavConnection
+from companion.review.metrics import tracking_error
+from companion.review.record import load_record
 from companion.runtime.app import Companion
 from companion.runtime.config import RuntimeConfig
 from sitl.server import Sitl
 from uavdc.dialect import uavdc as mavlink
-from uavdc.mission import load_mission
+from uavdc.mission import Sim, load_mission
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 SPEEDUP = 5.0
@@ -122,3 +124,29 @@ async def test_run_check_reads_the_limits_and_plans_within_them_without_arming()
     assert code == 0, err
     assert "MPC_XY_VEL_MAX = 8 m/s" in out and "verdict: this vehicle can fly paper-no-jamming" in out
     assert bad_code == 2 and "MPC_XY_VEL_MAX" in bad_err and "Traceback" not in bad_err
+
+
+async def test_a_vehicle_slower_than_its_limits_is_planned_within_what_it_flies(tmp_path: Path) -> None:
+    """A 6 m/s headwind on PX4's defaults: 9.6 m/s is planned (80 % of MPC_XY_VEL_MAX), but the airframe tops
+    out at 14.2 m/s of air speed at MPC_TILTMAX_AIR's 45°, about 8 m/s over the ground upwind. The companion
+    must notice the growing lag, lower the envelope to what the vehicle flew, and the lag must stop growing."""
+    base = load_mission(MISSIONS / "paper-data-0.json")
+    # 600 m due north, straight into the wind, nothing in the way and no data to slow the plan down.
+    mission = base.model_copy(update={
+        "goal": (600.0, 0.0, base.goal[2]), "obstacles": [],
+        "sim": (base.sim or Sim()).model_copy(update={"wind_mps": (-6.0, 0.0, 0.0)})})
+    async with Sitl(mission, listen=("127.0.0.1", 0), speedup=SPEEDUP, autopilot="px4", seed=5) as sitl:
+        config = RuntimeConfig(connect=(f"udpout:127.0.0.1:{sitl.port}",), out_dir=tmp_path, time_scale=SPEEDUP)
+        async with Companion(mission, config) as companion:
+            outcome = await asyncio.wait_for(companion.fly(), 400.0)
+            envelope = companion.envelope
+    assert outcome.completed, outcome.reason
+    lowered = [e for e in outcome.events if e.kind == "limits" and "flies at most" in e.text]
+    assert len(lowered) >= 1, [e.text for e in outcome.events if e.kind == "limits"]
+    assert envelope is not None and envelope.v_xy_mps < 8.5
+    assert any(n.source.startswith("demonstrated") for n in envelope.notes)
+    # From the record: after the first lowering (and the plan it asks for), the vehicle keeps up again.
+    record = load_record(tmp_path)
+    track = tracking_error(record.setpoints, record.local_positions, (lowered[0].t_s + 5.0, math.inf))
+    assert track is not None and len(track.error_m) > 50
+    assert float(np.percentile(track.error_m, 99)) <= 2.5, float(np.percentile(track.error_m, 99))

@@ -116,3 +116,32 @@ async def test_a_looping_replan_is_killed_past_its_cpu_limit_and_the_limit_then_
         assert isinstance(await worker.replan(HOVER, [], BITS), ReplanOutcome)
         assert worker.limits.cpu_s == limits.cpu_s  # an answer: back to the normal limit
         assert worker.pid != old
+
+
+def _top_speed_mps(out: ReplanOutcome | ReplanFailure) -> float:
+    assert isinstance(out, ReplanOutcome) and out.result.feasible, out
+    return float(np.max(np.linalg.norm(out.result.trajectory.v[:, :2], axis=1)))
+
+
+async def test_a_retargeted_worker_and_its_successor_plan_within_the_new_limits() -> None:
+    """The vehicle flies slower than its envelope: the worker plans the lowered limits from then on, and so
+    does the worker that replaces it."""
+    slow = MISSION.model_copy(update={"vehicle": MISSION.vehicle.model_copy(update={"v_max_mps": 5.0})})
+    async with PlannerWorker(MISSION) as worker:
+        assert _top_speed_mps(await worker.replan(HOVER, [], BITS, remember=False)) > 6.0
+        assert await worker.retarget(slow) is None
+        assert _top_speed_mps(await worker.replan(HOVER, [], BITS)) <= 5.0 + 1e-6
+        old = worker.pid
+        assert old is not None
+        os.kill(old, signal.SIGKILL)
+        await sleep_until(lambda: worker.restarts, 10.0)
+        assert _top_speed_mps(await worker.replan(HOVER, [], BITS)) <= 5.0 + 1e-6
+        assert worker.pid not in (None, old)
+
+
+async def test_a_retarget_in_process_takes_effect_too() -> None:
+    slow = MISSION.model_copy(update={"vehicle": MISSION.vehicle.model_copy(update={"v_max_mps": 5.0})})
+    async with PlannerWorker(MISSION, in_process=True) as worker:
+        assert _top_speed_mps(await worker.replan(HOVER, [], BITS, remember=False)) > 6.0
+        assert await worker.retarget(slow) is None
+        assert _top_speed_mps(await worker.replan(HOVER, [], BITS)) <= 5.0 + 1e-6
