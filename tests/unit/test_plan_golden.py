@@ -1,4 +1,4 @@
-"""The shipped missions' offline plans are the plans of the reference main (objective to 1e-9 relative).
+"""The shipped missions' offline plans are the plans of the reference main (objective to 1e-5 relative).
 
 ``tests/data/golden/plan_objectives.json`` holds, per shipped mission and initializer, the objective,
 feasibility and SCA iteration count of the whole-horizon ``companion plan`` (first: before the planning
@@ -9,6 +9,11 @@ A refactor must reproduce them; a deliberate change to the method regenerates th
 The whole-horizon pipeline is held to them (``sweep=False``): ``companion plan`` sweeps a long plan in
 bounded windows instead (multi-sensor.json and three-sensors-long-dwell.json are long enough), and
 that path has its own tests (``test_plan_sweep.py``).
+
+The tolerance is what survives another CPU: the file was made on an Intel Xeon (AVX-512 kernels in
+numpy's OpenBLAS), and on an AMD EPYC (AVX2 only) the same code, packages and iteration counts give
+objectives up to 6e-7 apart (paper-data-1m/cfc); 1e-9 held on one machine only. A change to the method
+moves them by far more, and the iteration counts are held exactly.
 """
 
 from __future__ import annotations
@@ -32,4 +37,4 @@ def test_plan_objective_matches_reference(key: str) -> None:
     result = plan_mission(load_mission(ROOT / "missions" / f"{stem}.json"), initializer=initializer, sweep=False)
     assert result.feasible == want["feasible"]
     assert result.stats.iterations == want["iterations"]
-    assert result.stats.objective == pytest.approx(want["objective"], rel=1e-9)
+    assert result.stats.objective == pytest.approx(want["objective"], rel=1e-5)

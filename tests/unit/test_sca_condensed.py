@@ -60,7 +60,9 @@ def test_condensed_solution_equals_the_sparse_one(path: Path) -> None:
         assert isinstance(cached, DenseWithSparseFallback)
     sparse = SparsePiqpSolver(problem).solve(problem, lin)
     dense = DenseDaqpSolver(problem).solve(problem, lin)
-    assert dense.objective == pytest.approx(sparse.objective, rel=1e-5, abs=1e-7)
+    # An interior point's objective is exact to about its own tolerance: 5.5e-7 apart on paper-data-500k's
+    # 0.0226 on an AMD EPYC (AVX2 kernels), within 1e-7 on the Intel Xeon the bound was first set on.
+    assert dense.objective == pytest.approx(sparse.objective, rel=1e-5, abs=1e-6)
     # Positions agree to centimetres, except in the last slots of a shortened head, whose pinned end leaves
     # them weakly determined (three-sensors-long-dwell: 0.13 m at slot 194 of 200, objectives equal to 1e-7).
     tail = problem.n_slots - 20 if problem.n_slots >= DENSE_MAX_SLOTS else problem.n_slots + 1
