@@ -177,7 +177,7 @@ class Replanner:
         ctx = context_for(self.mission, jammers, channel=self.channel, initializer=self.initializer)
         request = PlanRequest.of(ctx, state, bits)
         deadline = Deadline.after_ms(self.clock, budget_ms, start_s=t0)
-        options = PlanOptions(config=self.config, reference_fallback=False, deadline=deadline)
+        options = PlanOptions(config=self.config, reference_fallback=False, deadline=deadline, skip_unservable=True)
         trace: list[str] = ["ahead"]
         try:
             if sweeps(request, self.tools):
@@ -247,6 +247,7 @@ class Replanner:
             budget_waits_for_plan=self.last is None,
             config=self.config,
             reference_fallback=False,
+            skip_unservable=True,
         )
         try:
             result = plan_from_state(PlanRequest.of(ctx, state, bits, warm), options, tools=self.tools, trace=trace)

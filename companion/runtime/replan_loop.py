@@ -192,6 +192,7 @@ class ReplanLoop:
         self._climb: UniformBSpline | None = None  # the setpoint climb being flown, until its first plan is asked
         self._ahead_again = False  # an SN the flown plan left out is back: the next plan is the whole mission
         self._returns = 0  # SNs taken back so far (each asks the whole mission again, AHEAD_RETURNS at most)
+        self._asked_bits: np.ndarray | None = None  # the data the last request asked of each SN
         veh = mission.vehicle
         self.limits = BlendLimits.of(veh.a_max_mps2, mission.planner.slot_s, veh.safe_distance_m)
         self.stall_after_s = max(STALL_AFTER_S, 3.0 / mission.planner.replan_hz)
@@ -473,23 +474,37 @@ class ReplanLoop:
         # The first plan, from the hover the climb ended in: the whole mission (see the module docstring).
         ahead = (self.flown is None and self._ahead_asked < AHEAD_TRIES and self._holding()) or self._ahead_again
         self._ahead_again = False
-        lead = self.first_lead_s() if ahead else self.replan_lead_s()
+        # An SN the last request asked data of is asked nothing now (collected, or skipped): the planner plans
+        # anew (Replanner.replan, "sn-done"), a cold plan many times slower than a warm replan. At a speed-up
+        # the warm replans' lead and budget did not cover it (late and discarded, or out of budget with
+        # nothing verified): it gets the first plan's.
+        cold = not ahead and self._sn_dropped(self._sensors.planner_bits())
+        lead = self.first_lead_s() if ahead or cold else self.replan_lead_s()
         if self.flown is not None:
             # Never from before the flown plan's start (the first plan starts ahead): no warm start there.
             lead = max(lead, self.flown.start_s - self._clock.now())
         start = self._start(lead)
         if start is None:
             return False
-        return await self._plan(start, ahead=ahead, budget_ms=self.first_budget_ms() if ahead else self.budget_ms())
+        budget_ms = self.first_budget_ms() if ahead or cold else self.budget_ms()
+        return await self._plan(start, ahead=ahead, budget_ms=budget_ms, cold=cold)
 
-    async def _plan(self, start: VehicleState, *, ahead: bool, budget_ms: float) -> bool:
-        """Ask the planner from ``start`` (the first plan: the whole mission, ``ahead``), record and adopt it."""
+    def _sn_dropped(self, requested: np.ndarray) -> bool:
+        """Some SN the last request asked data of is asked nothing now."""
+        asked = self._asked_bits
+        now = np.asarray(requested, dtype=float).reshape(-1)
+        return asked is not None and asked.shape == now.shape and bool(np.any((asked > 0.0) & (now <= 0.0)))
+
+    async def _plan(self, start: VehicleState, *, ahead: bool, budget_ms: float, cold: bool = False) -> bool:
+        """Ask the planner from ``start`` (the first plan: the whole mission, ``ahead``; a plan anew after an
+        SN is done: ``cold``), record and adopt it."""
         jammers = self._jammers.planner_estimates(start.t_s)
         tracked = self._jammers.tracked_now()
         loop = asyncio.get_running_loop()
         t_sent = loop.time()
         lead_s, rate = start.t_s - self._clock.now(), self._clock.rate
         requested = self._sensors.planner_bits()
+        self._asked_bits = np.asarray(requested, dtype=float).reshape(-1).copy()
         forget, self._unflown = self._unflown, False
         if ahead:
             self._ahead_asked += 1
@@ -497,8 +512,9 @@ class ReplanLoop:
                                                     forget_newest=forget)
         else:
             outcome = await self._worker.replan(start, jammers, requested, budget_ms=budget_ms, forget_newest=forget)
-            # Only the replans' latency sets the lead (the first plan's would set it for ten replans).
-            self._latency_wall_s = [*self._latency_wall_s[-19:], loop.time() - t_sent]
+            if not cold:
+                # Only the warm replans' latency sets their lead (a cold plan's would set it for ten replans).
+                self._latency_wall_s = [*self._latency_wall_s[-19:], loop.time() - t_sent]
         self.replans += 1
         await self._until_settled()
         if isinstance(outcome, ReplanFailure):
@@ -511,7 +527,7 @@ class ReplanLoop:
             return False
         res = outcome.result
         self.solve_ms.append(res.stats.ms)
-        if not ahead:
+        if not ahead and not cold:
             self._pace(res, budget_ms)
         if self._sensors.note_corridors(res.corridors):
             self.request_now()  # the set of SNs to serve changed: plan again at once

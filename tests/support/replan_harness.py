@@ -67,11 +67,13 @@ class FakeWorker:
 
     ahead: list[VehicleState] = field(default_factory=list)  # the starts asked of plan_ahead
     forgets: list[bool] = field(default_factory=list)  # forget_newest of every request
+    budgets: list[float | None] = field(default_factory=list)  # budget_ms of every request
     delay_s: float = 0.0  # wall time each answer takes
 
     async def replan(self, state: VehicleState, jammers: Any, bits: Any, **kwargs: Any) -> ReplanOutcome:
         self.starts.append(state)
         self.forgets.append(bool(kwargs.get("forget_newest", False)))
+        self.budgets.append(kwargs.get("budget_ms"))
         if self.delay_s:
             await asyncio.sleep(self.delay_s)
         return ReplanOutcome(self.plans.pop(0)(state), 1.0)

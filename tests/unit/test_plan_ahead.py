@@ -65,14 +65,27 @@ def test_the_plan_ahead_is_faster_than_a_first_bounded_replan_and_the_replans_ke
 
 def test_a_plan_ahead_that_finds_nothing_says_why_and_keeps_nothing() -> None:
     m = _mission("paper-static-jamming")
+    # A start above h_max: no plan of the jerk model brings it into the band, whole horizon or bounded head.
+    high = VehicleState.at_rest([m.start[0], m.start[1], m.vehicle.h_max_m + 20.0])
+    planner = Replanner(m)
+    res = planner.plan_ahead(high, _jammers(m, 0.0), _bits(m), budget_ms=1000.0)
+    assert not res.feasible and any("outside" in r for r in res.reasons), res.reasons
+    assert "bounded" in planner.last_trace  # the receding horizon was tried too, once
+    assert planner.last is None
+
+
+def test_a_plan_ahead_whose_only_sn_has_no_corridor_now_flies_on_and_says_why() -> None:
+    """A jammer estimated right over the only SN: in flight the SN is skipped for now (the runtime takes it
+    back when a corridor returns), so the first plan is the flight on, with the SN's Unservable corridor."""
+    m = _mission("paper-static-jamming")
     sn = np.asarray(m.sensors[0].position[:2], dtype=float)
-    # A jammer estimated right over the only SN: nothing collects there, whole horizon or bounded head.
     jammers = [JammerEstimate(index=0, position=sn, height_m=m.jammers[0].height_m, radius_m=30.0)]
     planner = Replanner(m)
     res = planner.plan_ahead(VehicleState.at_rest(m.start), jammers, _bits(m), budget_ms=1000.0)
-    assert not res.feasible and any("jammer j1" in r for r in res.reasons)
-    assert "bounded" in planner.last_trace  # the receding horizon was tried too, once
-    assert planner.last is None
+    assert res.feasible, res.reasons
+    (why,) = [c.reason for c in res.corridors if not hasattr(c, "polygon")]
+    assert "jammer j1" in why
+    assert np.linalg.norm(res.trajectory.p[-1] - np.asarray(m.goal)) <= 1.0
 
 
 def test_a_warm_replan_after_the_data_does_not_rebuild_the_initial_path_for_a_plan_that_never_stops(
@@ -246,15 +259,21 @@ class _ReturningSensor:
         return False
 
 
-async def test_an_sn_taken_back_asks_the_whole_mission_again_from_the_moving_reference() -> None:
+def _cruising(sensors: object) -> ReplanHarness:
+    """A loop flying +x at 8 m/s at t = 10 s with these SNs, and three plans scripted."""
     h = ReplanHarness(t0_s=10.0)
-    sensor = _ReturningSensor()
-    h.loop._sensors = sensor  # type: ignore[assignment]
+    h.loop._sensors = sensors  # type: ignore[assignment]
     start = VehicleState(t_s=10.0, p=np.array([0.0, 0.0, 30.0]), v=np.array([8.0, 0.0, 0.0]), a=np.zeros(3))
     h.measured = start
     h.streamer.set_source(spline_source(jerk_plan(start, np.zeros((30, 3)))))
     for _ in range(3):
         h.worker.plans.append(lambda st: plan_result(jerk_plan(st, np.zeros((20, 3)))))
+    return h
+
+
+async def test_an_sn_taken_back_asks_the_whole_mission_again_from_the_moving_reference() -> None:
+    sensor = _ReturningSensor()
+    h = _cruising(sensor)
     assert await h.loop.replan_once()  # flying a plan made without the SN
     assert h.worker.ahead == []
     sensor.back = True
@@ -282,3 +301,44 @@ def test_forget_newest_drops_the_plan_that_was_not_flown() -> None:
     assert nxt.feasible and planner.last is nxt
     planner.forget_newest()
     assert planner.last is ahead
+
+
+class _FinishingSensor:
+    """One SN asked for data until ``done`` (collected): then for nothing."""
+
+    def __init__(self) -> None:
+        self.done = False
+
+    def planner_bits(self) -> np.ndarray:
+        return np.array([0.0 if self.done else 2e5])
+
+    def bits_remaining(self) -> np.ndarray:
+        return self.planner_bits()
+
+    def note_corridors(self, corridors: object) -> bool:
+        return False
+
+
+async def test_the_replan_after_an_sn_is_done_gets_the_lead_and_budget_of_a_cold_plan() -> None:
+    """Seen at speed-up 10: the replan that drops a collected SN plans anew (60-140 ms of wall time against a
+    warm replan's 10-20) and came back late with a warm replan's lead, or ran out of its budget with nothing
+    verified. It now gets the first plan's lead and budget; its latency does not set the lead after it."""
+    sensor = _FinishingSensor()
+    h = _cruising(sensor)
+    warm_lead, warm_budget = h.loop.replan_lead_s(), h.loop.budget_ms()
+    assert await h.loop.replan_once()
+    assert math.isclose(h.worker.starts[0].t_s - 10.0, warm_lead, rel_tol=1e-9)
+    sensor.done = True
+    h.clock.t = 11.0
+    h.worker.delay_s = 0.3  # wall s: a slow cold plan
+    assert await h.loop.replan_once()
+    assert h.worker.ahead == []  # a replan (the planner plans anew itself), not the whole mission
+    assert h.worker.budgets[1] == h.loop.first_budget_ms() > warm_budget
+    assert math.isclose(h.worker.starts[1].t_s - 11.0, h.loop.first_lead_s(), rel_tol=1e-9)
+    assert h.loop.first_lead_s() > warm_lead
+    h.worker.delay_s = 0.0
+    h.clock.t = h.worker.starts[1].t_s + 0.5  # past the cold plan's start (no replan starts before it)
+    assert await h.loop.replan_once()
+    assert h.worker.budgets[2] == warm_budget  # warm again, and its lead not set by the cold plan's 0.3 s
+    lead = h.worker.starts[2].t_s - h.clock.t
+    assert math.isclose(lead, h.loop.replan_lead_s(), rel_tol=1e-9) and lead < 1.5 * 0.3

@@ -60,7 +60,9 @@ def test_near_the_goal_returns_a_short_plan_to_rest() -> None:
     assert rp.arrived(VehicleState.at_rest(goal + np.array([0.5, 0.0, 0.0])))
 
 
-def test_unservable_sensor_returns_infeasible_without_raising() -> None:
+def test_unservable_sensor_is_reported_and_the_plan_flies_on_without_raising() -> None:
+    """In flight an SN without a corridor is skipped for now: the replan is the flight on, and its corridors
+    say why (``companion plan`` reports the same SN as a shortfall: test_replanner_horizon.py)."""
     m = load_mission(MISSION_DIR / "paper-static-jamming.json")
     raw = m.model_dump(mode="json")
     raw["jammers"][0]["tx_power_mw"] = 1.0e6
@@ -68,9 +70,11 @@ def test_unservable_sensor_returns_infeasible_without_raising() -> None:
     rp = Replanner(m)
     jams = [JammerEstimate(index=0, position=np.array([250.0, 62.0]), height_m=30.0)]
     res = rp.replan(VehicleState.at_rest(m.start), jams, np.array([200000.0]))
-    assert not res.feasible
-    assert any("sn1" in r for r in res.reasons)
-    assert rp.last is None  # nothing valid to keep
+    assert res.feasible, res.reasons
+    (why,) = [c for c in res.corridors if not isinstance(c, Corridor)]
+    assert why.sensor_id == "sn1" and "j1" in why.reason
+    assert np.linalg.norm(res.trajectory.p[-1] - np.asarray(m.goal)) <= 1.0
+    assert rp.last is res
 
 
 def test_corridor_shrinks_with_jammer_uncertainty() -> None:

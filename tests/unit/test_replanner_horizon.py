@@ -73,6 +73,28 @@ def test_unservable_sensor_with_data_is_reported_without_retries() -> None:
     assert all("sn1" in r for r in res.reasons)
 
 
+def test_a_replan_with_an_sn_that_has_no_corridor_now_is_a_plan_for_the_others() -> None:
+    """In flight an SN without a corridor is skipped for now (the runtime comes back for it): the replan that
+    finds it so is the plan for the servable rest, feasible, not an infeasible result whose good plan the
+    runtime would throw away (seen at speed-up 10: a jammer sweeping over an SN made the one replan that saw
+    it first "infeasible: sensor sn1: 0 of 29446 bits", and the vehicle flew the stale plan meanwhile)."""
+    raw = load_mission(MISSION_DIR / "multi-sensor.json").model_dump(mode="json")
+    first = raw["sensors"][0]["position"]
+    raw["sim"]["jammer_motion"][raw["jammers"][0]["id"]] = {"type": "static", "position": [first[0], first[1] + 2.0]}
+    m = parse_mission(raw)
+    bits = np.array([float(s.data_bits) for s in m.sensors])
+    rp = Replanner(m)
+    res = rp.replan(VehicleState.at_rest(m.start, t_s=0.0), _estimates(m, 0.0), bits)
+    unservable = [c.sensor_id for c in res.corridors if not hasattr(c, "polygon")]
+    assert unservable == [m.sensors[0].id]
+    assert res.feasible, res.reasons
+    assert rp.last is res  # the warm start of the next replan
+    got = {s.sensor_id: s for s in res.sensors}
+    for s in m.sensors[1:]:
+        assert got[s.id].bits_collected >= s.data_bits  # the others are served in full
+    assert np.linalg.norm(res.trajectory.p[-1] - np.asarray(m.goal)) <= 1.0
+
+
 def test_solver_cache_does_not_pad_a_short_horizon_into_a_long_structure() -> None:
     m = load_mission(MISSION_DIR / "paper-dynamic-jamming.json")
     ctx = context_for(m, None)

@@ -192,10 +192,14 @@ def plan_from_state(
         return infeasible(run, (outside,), None, 0)
     run.set_corridors(cut_corridors(run))
     hopeless = run.hopeless()
-    if hopeless:
-        # No retry gives these SNs a corridor: plan for the others once, then report the shortfall.
-        run.leave_out(hopeless)
     opts = run.options
+    if hopeless:
+        # No retry gives these SNs a corridor: plan for the others once, then report the shortfall (or, in
+        # flight, judge the plan on the others alone: the runtime skips these SNs for now).
+        run.leave_out(hopeless)
+        if opts.skip_unservable:
+            run.trace.append("skip-unservable")
+            hopeless = []
     policy = RetryPolicy(
         n_slots=first_horizon(run),
         max_iters=run.max_iters,

@@ -74,6 +74,11 @@ class PlanOptions:
     the exact check, or an infeasible result that says so. ``budget_waits_for_plan``:
     the budget does not stop the planner before some iterate passed the exact
     check (nothing to keep flying otherwise: the first plan).
+    ``skip_unservable``: an SN that still needs data but has no corridor now is left out
+    and the plan judged on the others (feasible when they and the end hold; its
+    Unservable corridor says why): in flight it is skipped for now and taken back
+    when a corridor returns. Off, the plan for the others is re-checked against all
+    the data and reported infeasible with the shortfall (``companion plan``).
     ``reference_fallback``: an SCA run whose embedded QP backends failed
     numerically is repeated with the CVXPY reference model
     (:func:`~companion.planning.qp.fallback.reference_fallback`); a
@@ -90,6 +95,7 @@ class PlanOptions:
     config: ScaConfig | None = None
     deadline: Deadline | None = None
     budget_waits_for_plan: bool = False
+    skip_unservable: bool = False
     reference_fallback: bool = True
 
 
