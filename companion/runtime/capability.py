@@ -34,7 +34,7 @@ from companion.runtime.phases import Phase
 from companion.runtime.sources import SetpointSource
 from companion.runtime.telemetry_view import TelemetryView
 
-__all__ = ["FLOOR_MPS", "LagSample", "SpeedVerdict", "TopSpeedJudge", "TopSpeedWatch"]
+__all__ = ["FLOOR_MPS", "LagSample", "SpeedVerdict", "TopSpeedJudge", "TopSpeedWatch", "lag_sample"]
 
 SAMPLE_S = 0.2  # vehicle s between samples
 WINDOW_S = 4.0  # vehicle s of samples a verdict needs, all of them against the vehicle

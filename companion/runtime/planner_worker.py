@@ -338,7 +338,7 @@ class _Request:
     id: int
     args: tuple[Any, ...]
     future: asyncio.Future[tuple[PlanResult | None, str | None, float] | ReplanFailure]
-    op: _Op = field(default_factory=lambda: _Op.REPLAN)
+    op: _Op = _Op.REPLAN
     sent_s: float | None = None
     sent_cpu_s: float | None = None  # the worker's CPU (/proc) when it was sent
 
@@ -670,13 +670,6 @@ class PlannerWorker:
         later (a replacement) gets ``mission`` too, even when this request fails. None when it took effect.
         """
         self._mission_json = mission.model_dump_json()
-        if self._threads is not None:
-            fut = asyncio.get_running_loop().run_in_executor(self._threads, _retarget_in_worker, self._mission_json)
-            try:
-                _, error, ms = await asyncio.wait_for(fut, timeout_s)
-            except TimeoutError:
-                return ReplanFailure("planner not rebuilt in time", (timeout_s or 0.0) * 1e3, WorkerFault.LATE)
-            return None if error is None else ReplanFailure(error, ms)
         out = await self._ask(_Op.MISSION, (self._mission_json,), timeout_s)
         if isinstance(out, ReplanFailure):
             return out
@@ -685,42 +678,33 @@ class PlannerWorker:
 
     async def _ask(self, op: _Op, args: tuple[Any, ...],
                    timeout_s: float | None) -> tuple[PlanResult | None, str | None, float] | ReplanFailure:  # fmt: skip
-        """One request to the worker process, answered in order."""
-        if self._loop is None:
-            return ReplanFailure("planner worker not running", 0.0, WorkerFault.NOT_RUNNING)
-        if self._broken is not None:
-            return ReplanFailure(self._broken, 0.0, WorkerFault.NOT_RUNNING)
-        req = _Request(next(self._ids), args, self._loop.create_future(), op)
-        self._queue.append(req)
-        self._pump()
+        """One request to the worker process, answered in order (in-process: on the planner's thread)."""
+        answer: asyncio.Future[tuple[PlanResult | None, str | None, float] | ReplanFailure]
+        if self._threads is not None:
+            fn = _retarget_in_worker if op is _Op.MISSION else _replan_in_worker
+            answer = asyncio.get_running_loop().run_in_executor(self._threads, fn, *args)
+        else:
+            if self._loop is None:
+                return ReplanFailure("planner worker not running", 0.0, WorkerFault.NOT_RUNNING)
+            if self._broken is not None:
+                return ReplanFailure(self._broken, 0.0, WorkerFault.NOT_RUNNING)
+            req = _Request(next(self._ids), args, self._loop.create_future(), op)
+            self._queue.append(req)
+            self._pump()
+            answer = req.future
         try:
             # On a timeout (or our cancellation) wait_for cancels the request's future: a request not yet
             # sent is skipped, one in flight is still computed (the worker answers in order) and dropped.
-            return await asyncio.wait_for(req.future, timeout_s)
+            return await asyncio.wait_for(answer, timeout_s)
         except TimeoutError:
             late_ms = (timeout_s or 0.0) * 1e3
             return ReplanFailure(f"replan late (> {late_ms:.0f} ms)", late_ms, WorkerFault.LATE)
 
     async def _request(self, args: tuple[Any, ...], timeout_s: float | None) -> ReplanOutcome | ReplanFailure:
-        if self._threads is not None:
-            return await self._replan_in_thread(args, timeout_s)
         out = await self._ask(_Op.REPLAN, args, timeout_s)
         if isinstance(out, ReplanFailure):
             return out
         result, error, ms = out
-        if result is None:
-            return ReplanFailure(error or "planner returned nothing", ms)
-        return ReplanOutcome(result, ms)
-
-    async def _replan_in_thread(self, args: tuple[Any, ...], timeout_s: float | None) -> ReplanOutcome | ReplanFailure:
-        assert self._threads is not None
-        loop = asyncio.get_running_loop()
-        fut = loop.run_in_executor(self._threads, _replan_in_worker, *args)
-        try:
-            result, error, ms = await asyncio.wait_for(fut, timeout_s)
-        except TimeoutError:
-            late_ms = (timeout_s or 0.0) * 1e3
-            return ReplanFailure(f"replan late (> {late_ms:.0f} ms)", late_ms, WorkerFault.LATE)
         if result is None:
             return ReplanFailure(error or "planner returned nothing", ms)
         return ReplanOutcome(result, ms)
