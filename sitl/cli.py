@@ -37,8 +37,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--position-noise-m", type=float, default=0.0, help="1-sigma noise on reported positions")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--exact-bearings", action="store_true",
+                   help="every direction finder's readings exact: Gaussian bearing noise only, the expected power, "
+                        "no bias, reflections or missed detections (the default is realistic: docs/sitl-fidelity.md)")
     p.add_argument("--power-fading", action="store_true",
-                   help="the bearing payload's power readings fade (Rician, the mission's K) instead of being exact")
+                   help="accepted for older scripts: faded power readings are now the default")
     p.add_argument("--payloads-only", action="store_true", help="serve only SENSOR_LINK and JAMMER_BEARING")
     p.add_argument("--no-payloads", action="store_true",
                    help="the autopilot alone, no radio or bearing sensor (pair with a --payloads-only instance)")
@@ -121,7 +124,7 @@ async def _run(args: argparse.Namespace) -> int:
         parse_link_url(args.vehicle)
         _, listen = parse_udp_url(args.listen)
         async with PayloadsOnly(mission, vehicle_url=args.vehicle, listen=listen, seed=args.seed,
-                                power_fading=args.power_fading):
+                                exact_bearings=args.exact_bearings):
             print(f"uavdc-sitl: payloads on udp:{listen[0]}:{listen[1]}", file=sys.stderr, flush=True)
             await stop.wait()
         return 0
@@ -138,7 +141,7 @@ async def _run(args: argparse.Namespace) -> int:
         peers=[_host_port(p) for p in args.peer],
         payloads=not args.no_payloads,
         signing_key=read_key_file(args.signing_key_file) if args.signing_key_file else None,
-        power_fading=args.power_fading,
+        exact_bearings=args.exact_bearings,
     ) as sitl:
         where = f"tcp:{listen[0]}:{sitl.tcp_port}" if tcp else f"udp:{listen[0]}:{sitl.port}"
         print(f"uavdc-sitl: {args.autopilot} on {where}", file=sys.stderr, flush=True)

@@ -36,7 +36,7 @@ from sitl.ardupilot import ArduPilotAutopilot
 from sitl.dynamics import Airframe
 from sitl.flavours import Flavour, flavour_for
 from sitl.params import ParamReply, ParamStore
-from sitl.payloads import BEARING_COMPONENT, RADIO_COMPONENT, Outgoing, Payloads, payload_heartbeat
+from sitl.payloads import Outgoing, Payloads
 from sitl.px4 import Px4Autopilot
 from sitl.setpoints import Refused, decode_ardupilot, decode_px4
 from sitl.streams import StreamTable
@@ -113,7 +113,7 @@ class SimCore:
         airframe: Airframe | None = None,
         options: SitlOptions | None = None,
         payloads: bool = True,
-        power_fading: bool = False,
+        exact_bearings: bool = False,
     ) -> None:
         self.mission = mission
         # False: the autopilot alone, like a real PX4/ArduPilot SITL (payloads then come from --payloads-only).
@@ -124,7 +124,7 @@ class SimCore:
         ss = np.random.SeedSequence(seed)
         radio_ss, bearing_ss, noise_ss, self.fault_seed = ss.spawn(4)
         self.payloads = Payloads(mission, np.random.default_rng(radio_ss), np.random.default_rng(bearing_ss),
-                                 power_fading=power_fading)
+                                 exact_bearings=exact_bearings)
         self._noise_rng = np.random.default_rng(noise_ss)
         self.position_noise_m = position_noise_m
         self.params = ParamStore(self.flavour.name, params)
@@ -273,8 +273,7 @@ class SimCore:
             return out
         hb = self._payload_hb
         if t + 1e-9 >= hb.next_t:
-            out.append(Outgoing(BEARING_COMPONENT, payload_heartbeat()))
-            out.append(Outgoing(RADIO_COMPONENT, payload_heartbeat()))
+            out.extend(self.payloads.heartbeats())
             hb.next_t = max(hb.next_t + 1.0 / hb.hz, t)
         out.extend(self.payloads.due(t, self.position_xyh()))
         return out
@@ -322,7 +321,7 @@ class SimCore:
     def _on_command(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> list[Outgoing]:
         comp = (
             msg.target_component
-            if msg.target_component in (AUTOPILOT_COMPONENT, BEARING_COMPONENT, RADIO_COMPONENT)
+            if msg.target_component == AUTOPILOT_COMPONENT or msg.target_component in self.payloads.components
             else AUTOPILOT_COMPONENT
         )
         if msg.get_type() == "COMMAND_INT":

@@ -2,8 +2,9 @@
 
 Both the full SITL and the payloads-only mode drive a :class:`Payloads` with the
 vehicle's true mission-frame position and the simulated time; it returns the
-messages that are due. Component ids: bearing sensor 158 (MAV_COMP_ID_PERIPHERAL),
-data radio 159.
+messages that are due. Component ids: the first direction finder 158
+(MAV_COMP_ID_PERIPHERAL), the data radio 159, further direction finders (``sim.payloads[k]``,
+k >= 1) MAV_COMP_ID_USER1 + k - 1 (25, 26, ...).
 """
 
 from __future__ import annotations
@@ -14,18 +15,23 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sitl.bearing import BearingSensor
+from sitl.bearing import DirectionFinder
 from sitl.jammers import JammerTruth
 from sitl.radio import LinkSample, RadioModel
 from uavdc.dialect import uavdc as mavlink
-from uavdc.mission import Mission
+from uavdc.mission import Mission, Payload
 
-__all__ = ["BEARING_COMPONENT", "RADIO_COMPONENT", "Outgoing", "Payloads"]
+__all__ = ["BEARING_COMPONENT", "RADIO_COMPONENT", "Outgoing", "Payloads", "bearing_component"]
 
 BEARING_COMPONENT = mavlink.MAV_COMP_ID_PERIPHERAL  # 158
 RADIO_COMPONENT = 159
 DEFAULT_LINK_HZ = 10.0
 MIN_RADIO_HZ = 10.0
+
+
+def bearing_component(k: int) -> int:
+    """The MAVLink component id of direction finder ``k`` (``sim.payloads[k]``)."""
+    return BEARING_COMPONENT if k == 0 else mavlink.MAV_COMP_ID_USER1 + k - 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,28 +46,45 @@ class Payloads:
     """Radio + bearing sensor of one mission; ``due(t, p)`` returns the messages to send now."""
 
     def __init__(self, mission: Mission, radio_rng: np.random.Generator, bearing_rng: np.random.Generator, *,
-                 power_fading: bool = False) -> None:  # fmt: skip
+                 exact_bearings: bool = False) -> None:  # fmt: skip
         self.mission = mission
         self.radio = RadioModel(mission, radio_rng)
         self.jammers = JammerTruth(mission)
         sim = mission.sim
         self.bearing_hz = sim.bearing_hz if sim is not None else 5.0
         noise = sim.bearing_noise_deg if sim is not None else 2.0
-        fading = self.radio.k_linear if power_fading else None
-        self.bearings = BearingSensor(self.radio.channel, noise, bearing_rng, fading_k_linear=fading)
+        specs = list(sim.payloads) if sim is not None else [Payload()]
+        if exact_bearings:
+            specs = [spec.model_copy(update={"readings": "exact"}) for spec in specs]
+        # One generator per payload, spawned in mission order: adding a payload leaves the others' draws alone.
+        rngs = bearing_rng.spawn(len(specs))
+        self.finders = [DirectionFinder(spec, self.radio.channel, self.radio.k_linear, noise, rng)
+                        for spec, rng in zip(specs, rngs, strict=True)]  # fmt: skip
+        self._bearing_hz_of = [spec.rate_hz for spec in specs]  # None: follows bearing_hz
         self.link_hz = DEFAULT_LINK_HZ
         self._next_link_t = 0.0
         self._next_radio_t = 0.0
-        self._next_bearing_t = 0.0
+        self._next_bearing_t = [0.0] * len(specs)
         self._last_link_t: float | None = None
         self.last_links: list[LinkSample] = []
+
+    @property
+    def components(self) -> tuple[int, ...]:
+        """Every payload component: the direction finders, then the data radio."""
+        return (*(bearing_component(k) for k in range(len(self.finders))), RADIO_COMPONENT)
+
+    def heartbeats(self) -> list[Outgoing]:
+        """One HEARTBEAT from every payload component (each is a device on the vehicle's bus)."""
+        return [Outgoing(c, payload_heartbeat()) for c in self.components]
 
     def set_link_hz(self, hz: float) -> None:
         self.link_hz = hz
         self._next_radio_t = min(self._next_radio_t, self._next_link_t)
 
     def set_bearing_hz(self, hz: float) -> None:
+        """SET_MESSAGE_INTERVAL of JAMMER_BEARING: every direction finder streams at ``hz`` from now on."""
         self.bearing_hz = hz
+        self._bearing_hz_of = [None] * len(self.finders)
 
     def due(self, t_s: float, p_xyh: ArrayLike, *, time_usec: int | None = None) -> list[Outgoing]:
         """Messages due at payload time ``t_s`` (jammer motion time); stamped ``time_usec`` (default t_s)."""
@@ -81,14 +104,20 @@ class Payloads:
                     )
                     out.append(Outgoing(RADIO_COMPONENT, msg))
                 self._next_link_t = _next(self._next_link_t, 1.0 / self.link_hz, t_s)
-        if self.bearing_hz > 0 and t_s + 1e-9 >= self._next_bearing_t and self.jammers.n_jammers:
-            jam = self.jammers.position_xyh(t_s)
-            for b in self.bearings.measure(p_xyh, jam):
+        if not self.jammers.n_jammers:
+            return out
+        jam: np.ndarray | None = None
+        for k, finder in enumerate(self.finders):
+            hz = self._bearing_hz_of[k] or self.bearing_hz
+            if hz <= 0 or t_s + 1e-9 < self._next_bearing_t[k]:
+                continue
+            jam = self.jammers.position_xyh(t_s) if jam is None else jam
+            for b in finder.measure(p_xyh, jam):
                 msg = mavlink.MAVLink_jammer_bearing_message(
                     usec, b.jammer_id, b.bearing_deg, b.elevation_deg, b.stddev_deg, b.power_dbm
                 )
-                out.append(Outgoing(BEARING_COMPONENT, msg))
-            self._next_bearing_t = _next(self._next_bearing_t, 1.0 / self.bearing_hz, t_s)
+                out.append(Outgoing(bearing_component(k), msg))
+            self._next_bearing_t[k] = _next(self._next_bearing_t[k], 1.0 / hz, t_s)
         return out
 
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from sitl.core import SYSTEM_ID
 from sitl.link import Link, LinkUrl, Scheme, open_link, parse_link_url
-from sitl.payloads import BEARING_COMPONENT, RADIO_COMPONENT, Outgoing, Payloads, payload_heartbeat
+from sitl.payloads import BEARING_COMPONENT, Outgoing, Payloads, payload_heartbeat
 from sitl.wire import DatagramParser, Packer, StreamParser
 from uavdc.dialect import uavdc as mavlink
 from uavdc.errors import UsageError
@@ -73,7 +73,7 @@ class PayloadsOnly:
     """Async context manager: follows the vehicle at ``vehicle_url``, serves payloads on ``listen``."""
 
     def __init__(self, mission: Mission, *, vehicle_url: str, listen: Address, seed: int | None = None,
-                 power_fading: bool = False) -> None:  # fmt: skip
+                 exact_bearings: bool = False) -> None:  # fmt: skip
         self.mission = mission
         self.vehicle_url: LinkUrl = parse_link_url(vehicle_url)
         self.listen = listen
@@ -81,7 +81,7 @@ class PayloadsOnly:
         ss = np.random.SeedSequence((sim.seed if sim is not None else 0) if seed is None else seed)
         radio_ss, bearing_ss = ss.spawn(2)
         self.payloads = Payloads(mission, np.random.default_rng(radio_ss), np.random.default_rng(bearing_ss),
-                                 power_fading=power_fading)
+                                 exact_bearings=exact_bearings)
         self.position_hz = 2.0 * max(self.payloads.link_hz, self.payloads.bearing_hz, 5.0)
         home = mission.home
         self.home_frame = LocalFrame(Geodetic(home.lat_deg, home.lon_deg, home.alt_m))
@@ -101,7 +101,7 @@ class PayloadsOnly:
         self._heartbeat_intervals: deque[float] = deque(maxlen=5)
         self._parser_vehicle: DatagramParser | StreamParser | None = None
         self._serve_parser = DatagramParser()
-        self._packers = {c: Packer(SYSTEM_ID, c) for c in (BEARING_COMPONENT, RADIO_COMPONENT)}
+        self._packers = {c: Packer(SYSTEM_ID, c) for c in self.payloads.components}
         # To the autopilot this is a component of the vehicle's own system (the bearing payload).
         self._client_packer = Packer(SYSTEM_ID, BEARING_COMPONENT)
         self._vehicle: Link | None = None
@@ -158,7 +158,7 @@ class PayloadsOnly:
         while True:
             hb = payload_heartbeat()
             self._to_vehicle(hb)  # a GCS-like client: an autopilot on udpin/tcp answers once it hears us
-            self._send([Outgoing(BEARING_COMPONENT, payload_heartbeat()), Outgoing(RADIO_COMPONENT, hb)])
+            self._send(self.payloads.heartbeats())
             await asyncio.sleep(1.0)
 
     async def _command(self, system: int, command: int, *params: float) -> int | None:

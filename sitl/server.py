@@ -30,7 +30,7 @@ import numpy as np
 from sitl.clock import Clock, RealClock, VirtualClock
 from sitl.core import AUTOPILOT_COMPONENT, SYSTEM_ID, SimCore, Truth
 from sitl.faults import FaultInjector
-from sitl.payloads import BEARING_COMPONENT, RADIO_COMPONENT, Outgoing
+from sitl.payloads import Outgoing
 from sitl.wire import DatagramParser, Packer, ParseResult, StreamParser
 from uavdc.dialect import uavdc as mavlink
 from uavdc.mission import Faults, Mission
@@ -39,7 +39,6 @@ from uavdc.signing import UNSIGNED_OK, signing_timestamp
 __all__ = ["Sitl"]
 
 Address = tuple[str, int]
-_OUR_COMPONENTS = (0, AUTOPILOT_COMPONENT, BEARING_COMPONENT, RADIO_COMPONENT)
 # The loop wakes at least this often in wall time and catches up in fixed steps.
 _MIN_WALL_TICK_S = 0.002
 # Simulated seconds the simulation may lag its clock before datagrams count as received during a stall of this
@@ -93,7 +92,7 @@ class Sitl:
         peers: list[Address] | None = None,
         payloads: bool = True,
         signing_key: bytes | None = None,
-        power_fading: bool = False,
+        exact_bearings: bool = False,
         params: Mapping[str, float] | None = None,
     ) -> None:
         if listen is None and tcp_listen is None:
@@ -114,7 +113,7 @@ class Sitl:
             heartbeat_period_s=min(1.0, speedup),
             position_noise_m=position_noise_m,
             payloads=payloads,
-            power_fading=power_fading,
+            exact_bearings=exact_bearings,
             params=params,
         )
         fault_cfg = faults if faults is not None else (mission.sim.faults if mission.sim is not None else Faults())
@@ -125,7 +124,8 @@ class Sitl:
         self.peers: list[Address] = list(peers or [])
         self._signing = _signing_state(signing_key) if signing_key is not None else None
         self._parser = DatagramParser(self._signing)
-        self._packers = {c: Packer(SYSTEM_ID, c, self._signing) for c in _OUR_COMPONENTS if c}
+        self._ours = (0, AUTOPILOT_COMPONENT, *self.core.payloads.components)
+        self._packers = {c: Packer(SYSTEM_ID, c, self._signing) for c in self._ours if c}
         self._transport: asyncio.DatagramTransport | None = None
         self._task: asyncio.Task[None] | None = None
         self._inbox: list[tuple[float, int, mavlink.MAVLink_message]] = []
@@ -368,12 +368,12 @@ class Sitl:
                 self._handle(msg)
 
     def _for_us(self, msg: mavlink.MAVLink_message) -> bool:
-        ours = _OUR_COMPONENTS if self.core.with_payloads else (0, AUTOPILOT_COMPONENT)
+        ours = self._ours if self.core.with_payloads else (0, AUTOPILOT_COMPONENT)
         if msg.get_srcSystem() == SYSTEM_ID and msg.get_srcComponent() in ours:
             return False  # our own echo (a --no-payloads autopilot hears its payloads-only instance)
         ts = getattr(msg, "target_system", 0)
         tc = getattr(msg, "target_component", 0)
-        return ts in (0, SYSTEM_ID) and tc in _OUR_COMPONENTS
+        return ts in (0, SYSTEM_ID) and tc in self._ours
 
     def _handle(self, msg: mavlink.MAVLink_message) -> None:
         try:

@@ -32,6 +32,8 @@ __all__ = [
     "JammerMotion",
     "Mission",
     "Obstacle",
+    "Payload",
+    "PayloadMeasures",
     "PlannerConfig",
     "Radio",
     "Sensor",
@@ -209,6 +211,58 @@ class Faults(_Model):
     gps_glitch: GpsGlitch | None = None
 
 
+# The direction finder's reported quantities (docs/sitl-fidelity.md, "the direction finder"): a DF antenna
+# array measures the azimuth (with or without elevation) and usually the received power; an RSSI receiver
+# measures the power alone.
+PayloadMeasures = Literal["bearing_power", "bearing", "bearing_elevation", "bearing_elevation_power", "power"]
+MAX_PAYLOADS = 8
+
+
+class Payload(_Model):
+    """One simulated direction-finding payload: what it measures and how its readings err.
+
+    ``readings = "realistic"`` (the default): the received power is Rician-faded with the mission's
+    K (eq. (5)) and offset by a calibration bias (``power_bias_db``, or drawn uniformly within
+    ±``power_bias_max_db`` from the seed); bearings (and elevations) carry Gaussian noise of
+    ``bearing_noise_deg`` and, with probability ``outlier_prob``, a multipath reflection offset by
+    ``outlier_deg`` (either side); a jammer whose faded, biased power is below ``sensitivity_dbm``
+    is not detected (no reading). ``"exact"``: Gaussian bearing noise only, the expected power of
+    (6)-(7), every jammer detected (for unit tests and comparisons).
+    """
+
+    measures: PayloadMeasures = "bearing_power"
+    readings: Literal["realistic", "exact"] = "realistic"
+    rate_hz: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)] | None = None  # default: sim.bearing_hz
+    bearing_noise_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] | None = None  # sim's
+    power_bias_db: Annotated[float, Field(ge=-30, le=30, allow_inf_nan=False)] | None = None
+    power_bias_max_db: Annotated[float, Field(ge=0, le=30, allow_inf_nan=False)] = 3.0
+    outlier_prob: Probability = 0.05
+    outlier_deg: tuple[
+        Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)],
+        Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)],
+    ] = (20.0, 40.0)
+    sensitivity_dbm: Annotated[float, Field(ge=-200, le=50, allow_inf_nan=False)] = -90.0
+
+    @model_validator(mode="after")
+    def _outlier_range(self) -> Payload:
+        lo, hi = self.outlier_deg
+        if not lo <= hi:
+            raise _FieldError("outlier_deg", "must be [min, max] with min <= max")
+        return self
+
+    @property
+    def has_bearing(self) -> bool:
+        return self.measures != "power"
+
+    @property
+    def has_elevation(self) -> bool:
+        return "elevation" in self.measures
+
+    @property
+    def has_power(self) -> bool:
+        return self.measures.endswith("power")
+
+
 class Sim(_Model):
     """Ground truth for the SITL only; a real flight ignores it."""
 
@@ -216,6 +270,8 @@ class Sim(_Model):
     jammer_motion: dict[str, JammerMotion] = {}
     bearing_hz: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)] = 5.0
     bearing_noise_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = 2.0
+    # The direction-finding payloads on the vehicle (component 158, then MAV_COMP_ID_USER1 + k - 1).
+    payloads: Annotated[list[Payload], Field(min_length=1, max_length=MAX_PAYLOADS)] = [Payload()]
     wind_mps: Point3 = (0.0, 0.0, 0.0)
     faults: Faults = Faults()
 

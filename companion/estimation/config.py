@@ -17,10 +17,15 @@ class TrackerConfig:
 
     Motion model (nearly-constant velocity, white acceleration):
 
-    * ``accel_psd_m2ps3`` -- power spectral density q of the white acceleration
-      (velocity wanders by √q m/s per √s). 2.0 m²/s³ ≈ a² τ for a 10 m/s jammer turning
-      on a 50 m radius (a = 2 m/s²) over τ ≈ 0.5 s; it keeps the lag on the paper's
-      circling jammer (30 m at 4.2 m/s) below the bearing noise.
+    * ``accel_psd_m2ps3`` / ``velocity_tau_s`` -- the moving model's velocity is an
+      Ornstein-Uhlenbeck process (:func:`companion.estimation.ekf.predict_ou`): white
+      acceleration of PSD q, decaying towards 0 with time constant τ, so its stationary
+      spread is √(q τ / 2) (4.0 and 10 s: 4.5 m/s). A loitering jammer (a patrol, a circle)
+      reverses within seconds; without the decay (τ = inf, the nearly-constant-velocity model)
+      a velocity estimated wrongly carried the position away while the range was unobservable:
+      with faded and biased power the paper's circling jammer ended 130 m off (p95 of the final
+      error 162 m against 108 m with the decay, ``bench.sensing``). A jammer that keeps its
+      course is the turn model's (ω = 0 is straight flight).
     * ``speed_max_mps`` -- fastest plausible jammer; the velocity estimate is
       projected back inside it and it sizes the velocity prior.
     * ``static_prob`` / ``log_odds_max`` / ``static_walk_m2ps`` -- the prior probability
@@ -50,6 +55,9 @@ class TrackerConfig:
 
     * ``gate_nis`` -- an innovation with ν²/S above this is an outlier
       (chi-square, 1 dof: 9.0 is the 3-sigma gate, 0.27 % false rejections).
+    * ``bearing_outlier_prob`` -- the chance that a bearing inside the gate is still an outlier
+      (a multipath reflection, 5 % on a real DF array): such a bearing is fused with the weight
+      of its probability of being genuine (:meth:`MultiModelFilter.update`); 0 trusts the gate alone.
     * ``reacquire_after_n`` consecutive gated bearings mean the filter, not the
       sensor, is wrong: the covariance is multiplied by ``reacquire_inflation``.
     * ``min_interval_s`` -- bearings of one jammer closer in time than this are
@@ -78,6 +86,13 @@ class TrackerConfig:
       ``power_noise_forgetting`` ≈ 1 / samples remembered), kept within
       [``power_sigma_min_db``, ``power_sigma_max_db``]; the floor keeps a payload that
       looks perfect from making the filter over-confident.
+    * ``power_bias_sigma_db`` / ``power_bias_walk_db2ps`` -- the readings' bias b, a state of
+      every model (:mod:`companion.estimation.ekf`): prior 0 ± this (a payload's calibration,
+      ±3 dB is typical, and the jammer's actual EIRP against the mission's ``tx_power_mw``),
+      drifting by this many dB²/s (temperature, antenna pattern; 1e-4: 1 dB in about 3 h).
+      A track triangulated later starts from the bias its payload's other tracks learnt, widened
+      by ``jammer_eirp_sigma_db`` (how far one jammer's EIRP may differ from another's, relative
+      to the mission's ``tx_power_mw``).
 
     Output:
 
@@ -85,7 +100,8 @@ class TrackerConfig:
       position covariance, at least ``radius_min_m``, at most ``radius_max_m``.
     """
 
-    accel_psd_m2ps3: float = 2.0
+    accel_psd_m2ps3: float = 4.0
+    velocity_tau_s: float = 10.0
     speed_max_mps: float = 10.0
     static_prob: float = 0.5
     log_odds_max: float = 7.0
@@ -110,6 +126,7 @@ class TrackerConfig:
     tri_attempt_interval_s: float = 0.5
 
     gate_nis: float = 9.0
+    bearing_outlier_prob: float = 0.05
     reacquire_after_n: int = 10
     reacquire_inflation: float = 4.0
     min_interval_s: float = 0.005
@@ -125,6 +142,9 @@ class TrackerConfig:
     power_sigma_min_db: float = 0.5
     power_sigma_max_db: float = 10.0
     power_noise_forgetting: float = 0.02
+    power_bias_sigma_db: float = 3.0
+    power_bias_walk_db2ps: float = 1e-4
+    jammer_eirp_sigma_db: float = 1.0
 
     radius_sigma: float = 3.0
     radius_min_m: float = 1.0
@@ -137,7 +157,8 @@ class TrackerConfig:
             "prior_sigma_m", "max_range_m", "min_range_m", "tri_min_interval_s", "tri_window_s",
             "tri_min_angle_deg", "tri_max_sigma_m", "tri_max_rel_sigma", "gate_nis", "reacquire_inflation",
             "max_predict_s", "stddev_min_deg", "stddev_max_deg", "bearing_abs_max_deg", "power_sigma_db",
-            "power_sigma_min_db", "power_sigma_max_db", "power_noise_forgetting",
+            "power_sigma_min_db", "power_sigma_max_db", "power_noise_forgetting", "power_bias_sigma_db",
+            "jammer_eirp_sigma_db",
             "radius_sigma", "radius_min_m", "radius_max_m",
         )  # fmt: skip
         for name in positive:
@@ -151,7 +172,11 @@ class TrackerConfig:
             raise ValueError("TrackerConfig: need 2 <= tri_min_inliers <= tri_buffer_len")
         if self.stddev_min_deg > self.stddev_max_deg or self.radius_min_m > self.radius_max_m:
             raise ValueError("TrackerConfig: minimum above maximum")
-        if self.min_interval_s < 0 or self.tri_attempt_interval_s < 0:
+        if not self.velocity_tau_s > 0:  # inf: the nearly-constant-velocity model
+            raise ValueError("TrackerConfig.velocity_tau_s must be > 0 (inf allowed)")
+        if not 0 <= self.bearing_outlier_prob < 1:
+            raise ValueError("TrackerConfig.bearing_outlier_prob must be in [0, 1)")
+        if self.min_interval_s < 0 or self.tri_attempt_interval_s < 0 or not self.power_bias_walk_db2ps >= 0:
             raise ValueError("TrackerConfig: intervals must be >= 0")
         if self.power_sigma_min_db > self.power_sigma_max_db or self.power_noise_forgetting > 1:
             raise ValueError("TrackerConfig: power noise bounds inverted or forgetting factor above 1")

@@ -1,4 +1,4 @@
-"""EKF of one jammer's horizontal state (x, y, vx, vy): motion models and scalar measurements.
+"""EKF of one jammer's horizontal state (x, y, vx, vy) and its power bias b: motion models and scalar measurements.
 
 Motion, either
 
@@ -11,7 +11,15 @@ Measurements, each a scalar with a Jacobian touching only (x, y):
 * azimuth h = atan2(y - y_v, x - x_v) from north clockwise seen from the vehicle;
   the innovation is wrapped into [-π, π);
 * elevation h = atan2(h_j - h_v, horizontal range) (range information when heights differ);
-* received power h = P_ref - 10 α log10(d), the path loss of (6)-(7) with d the 3-D distance.
+* received power h = P_ref - 10 α log10(d) + b, the path loss of (6)-(7) with d the 3-D distance
+  and b the reading's bias in dB (the payload's calibration and the jammer's unknown EIRP
+  against the mission's ``tx_power_mw``: one constant, inseparable).
+
+The bias is the last state component of every model (a constant with a slow random walk,
+``bias_walk_db2ps``; prior 0 ± ``bias_sigma_db``). It is a state, not a correction applied
+outside the filter, because it is correlated with the range: only the joint update lets
+bearings from several directions fix the range and so reveal the bias. Without it a 3 dB
+bias moves a jammer 200 m away by some 80 m (α = 2).
 
 :mod:`companion.estimation.multimodel` runs one static and one moving filter side by side.
 """
@@ -37,16 +45,24 @@ _STATIC_VEL_VAR = 1e-8
 
 
 def predict_cv(x: FloatArray, p: FloatArray, dt_s: float, q: float) -> tuple[FloatArray, FloatArray]:
-    """Constant-velocity prediction of mean ``x`` (4,) and covariance ``p`` (4, 4) by ``dt_s`` >= 0."""
+    """Constant-velocity prediction of mean ``x`` (4 or 5,) and covariance ``p`` by ``dt_s`` >= 0.
+
+    A fifth component (the power bias) is carried as a constant; its random walk is the caller's.
+    """
     x_new = x.copy()
     x_new[0:2] += dt_s * x[2:4]
     # F P F^T written out for the block structure: cheaper and exact.
     pp, pv, vv = p[0:2, 0:2], p[0:2, 2:4], p[2:4, 2:4]
-    p_new = np.empty((4, 4))
+    p_new = np.empty_like(p)
     p_new[0:2, 0:2] = pp + dt_s * (pv + pv.T) + dt_s * dt_s * vv
     p_new[0:2, 2:4] = pv + dt_s * vv
     p_new[2:4, 0:2] = p_new[0:2, 2:4].T
     p_new[2:4, 2:4] = vv
+    if p.shape[0] > 4:
+        p_new[0:2, 4] = p[0:2, 4] + dt_s * p[2:4, 4]
+        p_new[2:4, 4] = p[2:4, 4]
+        p_new[4, 0:4] = p_new[0:4, 4]
+        p_new[4, 4] = p[4, 4]
     dt2 = dt_s * dt_s
     for i in (0, 1):
         p_new[i, i] += q * dt2 * dt_s / 3.0
@@ -56,24 +72,61 @@ def predict_cv(x: FloatArray, p: FloatArray, dt_s: float, q: float) -> tuple[Flo
     return x_new, p_new
 
 
+def predict_ou(x: FloatArray, p: FloatArray, dt_s: float, q: float, tau_s: float) -> tuple[FloatArray, FloatArray]:
+    """Integrated Ornstein-Uhlenbeck prediction: the velocity decays towards 0 with time constant ``tau_s``.
+
+    v' = -v/τ + w with white w of PSD q (the Singer model applied to the velocity, Singer 1970):
+    a loitering emitter (a patrol, a circle) does not keep one velocity for minutes, so a velocity
+    that was estimated wrongly cannot carry the position away while the range is unobservable.
+    With β = 1/τ, e = e^(-β dt): F = [[I, (1 - e)/β I], [0, e I]] and
+    Q_vv = q (1 - e²)/(2β), Q_pv = q (1 - e)²/(2β²), Q_pp = q (2β dt - 3 + 4e - e²)/(2β³).
+    A fifth component (the power bias) is carried as a constant.
+    """
+    beta = 1.0 / tau_s
+    e = math.exp(-beta * dt_s)
+    g = (1.0 - e) / beta
+    f = np.eye(p.shape[0])
+    for i in (0, 1):
+        f[i, i + 2] = g
+        f[i + 2, i + 2] = e
+    x_new = f @ x
+    p_new = f @ p @ f.T
+    q_vv = q * (1.0 - e * e) / (2.0 * beta)
+    q_pv = q * (1.0 - e) ** 2 / (2.0 * beta**2)
+    q_pp = q * (2.0 * beta * dt_s - 3.0 + 4.0 * e - e * e) / (2.0 * beta**3)
+    for i in (0, 1):
+        p_new[i, i] += q_pp
+        p_new[i, i + 2] += q_pv
+        p_new[i + 2, i] += q_pv
+        p_new[i + 2, i + 2] += q_vv
+    return x_new, 0.5 * (p_new + p_new.T)
+
+
 def predict_static(x: FloatArray, p: FloatArray, dt_s: float, q_pos: float) -> tuple[FloatArray, FloatArray]:
-    """Static prediction: velocity forced to 0, position random walk of ``q_pos`` m²/s."""
+    """Static prediction: velocity forced to 0, position random walk of ``q_pos`` m²/s; a bias is carried."""
     x_new = x.copy()
     x_new[2:4] = 0.0
-    p_new = np.zeros((4, 4))
+    p_new = np.zeros_like(p)
     p_new[0:2, 0:2] = p[0:2, 0:2] + q_pos * dt_s * np.eye(2)
     p_new[2, 2] = p_new[3, 3] = _STATIC_VEL_VAR
+    if p.shape[0] > 4:
+        p_new[0:2, 4] = p_new[4, 0:2] = p[0:2, 4]
+        p_new[4, 4] = p[4, 4]
     return x_new, p_new
 
 
 @dataclass(frozen=True, slots=True)
 class Innovation:
-    """A scalar measurement linearised at a state: innovation ``nu``, Jacobian (hx, hy), noise variance."""
+    """A scalar measurement linearised at a state: innovation ``nu``, Jacobian (hx, hy, hb), noise variance.
+
+    ``hb`` is the Jacobian on the power bias (the last state component): 1 for power, else 0.
+    """
 
     nu: float
     hx: float
     hy: float
     r_var: float
+    hb: float = 0.0
 
 
 def bearing_innovation(x: FloatArray, bearing_rad: float, sigma_rad: float, vehicle_xy: FloatArray,
@@ -100,7 +153,9 @@ def elevation_innovation(x: FloatArray, elevation_rad: float, sigma_rad: float, 
 
 
 def power_innovation(x: FloatArray, power_dbm: float, sigma_db: float, vehicle_xyh: FloatArray, jammer_h_m: float,
-                     ref_dbm: float, alpha: float, min_range_m: float) -> Innovation | None:  # fmt: skip
+                     ref_dbm: float, alpha: float, min_range_m: float,
+                     bias_db: float = 0.0) -> Innovation | None:  # fmt: skip
+    """Received-power innovation against the path loss at ``x`` plus the bias ``bias_db`` (the state's own)."""
     dx = float(x[0] - vehicle_xyh[0])
     dy = float(x[1] - vehicle_xyh[1])
     dh = jammer_h_m - float(vehicle_xyh[2])
@@ -108,27 +163,38 @@ def power_innovation(x: FloatArray, power_dbm: float, sigma_db: float, vehicle_x
     if d2 < min_range_m * min_range_m:
         return None
     k = -10.0 * alpha / (math.log(10.0) * d2)
-    return Innovation(power_dbm - (ref_dbm - 5.0 * alpha * math.log10(d2)), k * dx, k * dy, sigma_db * sigma_db)
+    nu = power_dbm - (ref_dbm - 5.0 * alpha * math.log10(d2) + bias_db)
+    return Innovation(nu, k * dx, k * dy, sigma_db * sigma_db, 1.0)
 
 
 class BearingEkf:
-    """State ``x`` = (x, y, vx, vy) at time ``t_s`` with covariance ``p``; mutated in place."""
+    """State ``x`` = (x, y, vx, vy, b) at time ``t_s`` with covariance ``p``; mutated in place.
 
-    __slots__ = ("p", "static", "t_s", "x")
+    Built from a 4-state (x, y, vx, vy) mean and covariance, the bias starting at 0 ± ``bias_sigma_db``,
+    or from a 5-state one that has it. The bias walks by ``bias_walk_db2ps`` dB²/s.
+    """
 
-    def __init__(self, x: FloatArray, p: FloatArray, t_s: float, *, static: bool = False) -> None:
-        self.x = np.array(x, dtype=float).reshape(4)
-        self.p = np.array(p, dtype=float).reshape(4, 4)
+    __slots__ = ("bias_var0", "bias_walk", "p", "static", "t_s", "velocity_tau_s", "x")
+
+    def __init__(self, x: FloatArray, p: FloatArray, t_s: float, *, static: bool = False, bias_sigma_db: float = 3.0,
+                 bias_walk_db2ps: float = 0.0, velocity_tau_s: float = math.inf) -> None:  # fmt: skip
+        self.velocity_tau_s = velocity_tau_s  # inf: nearly-constant velocity; finite: predict_ou
+        self.bias_var0 = bias_sigma_db * bias_sigma_db
+        self.bias_walk = bias_walk_db2ps
         self.t_s = float(t_s)
         self.static = static
-        if static:
-            self.x, self.p = predict_static(self.x, self.p, 0.0, 0.0)
+        self.reset(x, p)
 
     def predicted(self, dt_s: float, q: float, q_static: float) -> tuple[FloatArray, FloatArray]:
         """Mean and covariance ``dt_s`` >= 0 ahead, without changing the filter."""
         if self.static:
-            return predict_static(self.x, self.p, dt_s, q_static)
-        return predict_cv(self.x, self.p, dt_s, q)
+            x, p = predict_static(self.x, self.p, dt_s, q_static)
+        elif math.isfinite(self.velocity_tau_s):
+            x, p = predict_ou(self.x, self.p, dt_s, q, self.velocity_tau_s)
+        else:
+            x, p = predict_cv(self.x, self.p, dt_s, q)
+        p[-1, -1] += self.bias_walk * dt_s
+        return x, p
 
     def predict_to(self, t_s: float, q: float, q_static: float) -> None:
         """Advance to ``t_s`` (never backwards: the caller rejects older bearings)."""
@@ -137,27 +203,49 @@ class BearingEkf:
             self.x, self.p = self.predicted(dt, q, q_static)
         self.t_s = max(self.t_s, t_s)
 
-    def nis(self, inn: Innovation) -> tuple[float, float]:
-        """(ν²/S, S) of an innovation against this filter's covariance."""
-        p = self.p
-        s = float(inn.hx * inn.hx * p[0, 0] + 2.0 * inn.hx * inn.hy * p[0, 1] + inn.hy * inn.hy * p[1, 1]) + inn.r_var
-        return inn.nu * inn.nu / s, s
-
-    def apply(self, inn: Innovation) -> None:
-        """Kalman update with a scalar innovation: P - (P h)(P h)^T / S, kept symmetric.
-
-        (The scalar form is exact and 3x cheaper than Joseph's; bearing noise is never
-        so small against the covariance here that it loses positive definiteness.)
-        """
+    def _ph(self, inn: Innovation) -> FloatArray:
         p = self.p
         ph = p[:, 0] * inn.hx + p[:, 1] * inn.hy
-        s = float(ph[0] * inn.hx + ph[1] * inn.hy) + inn.r_var
+        if inn.hb:
+            ph = ph + p[:, -1] * inn.hb
+        return ph
+
+    def nis(self, inn: Innovation) -> tuple[float, float]:
+        """(ν²/S, S) of an innovation against this filter's covariance."""
+        ph = self._ph(inn)
+        s = float(ph[0] * inn.hx + ph[1] * inn.hy + ph[-1] * inn.hb) + inn.r_var
+        return inn.nu * inn.nu / s, s
+
+    def apply(self, inn: Innovation, inlier_prob: float = 1.0) -> None:
+        """Kalman update with a scalar innovation: P - (P h)(P h)^T / S, kept symmetric.
+
+        With ``inlier_prob`` β < 1 (the measurement may be an outlier), the probabilistic
+        data association update of one validated measurement (Bar-Shalom & Tse 1975):
+        x + β K ν and P - β K S K^T + β (1 - β) ν² K K^T, the spread of the two hypotheses
+        included. (The scalar form is exact and 3x cheaper than Joseph's; bearing noise is
+        never so small against the covariance here that it loses positive definiteness.)
+        """
+        ph = self._ph(inn)
+        s = float(ph[0] * inn.hx + ph[1] * inn.hy + ph[-1] * inn.hb) + inn.r_var
         k = ph / s
-        self.x = self.x + k * inn.nu
-        p_new = p - np.outer(k, ph)
+        beta = inlier_prob
+        self.x = self.x + beta * k * inn.nu
+        p_new = self.p - beta * np.outer(k, ph)
+        if beta < 1.0:
+            p_new += beta * (1.0 - beta) * inn.nu * inn.nu * np.outer(k, k)
         self.p = 0.5 * (p_new + p_new.T)
         if self.static:
             self.x[2:4] = 0.0
+
+    @property
+    def bias(self) -> tuple[float, float]:
+        """The power bias's mean (dB) and variance."""
+        return float(self.x[-1]), float(self.p[-1, -1])
+
+    def kinematic_and_bias(self) -> tuple[FloatArray, FloatArray]:
+        """(x, y, vx, vy, b) and its covariance: what another model is re-seeded from."""
+        idx = [0, 1, 2, 3, self.x.shape[0] - 1]
+        return self.x[idx].copy(), self.p[np.ix_(idx, idx)].copy()
 
     def limit_speed(self, speed_max_mps: float) -> None:
         """Project the velocity back into the disc of plausible jammer speeds."""
@@ -166,14 +254,19 @@ class BearingEkf:
             self.x[2:4] *= speed_max_mps / speed
 
     def reset(self, x: FloatArray, p: FloatArray) -> None:
-        self.x = np.array(x, dtype=float)
-        self.p = np.array(p, dtype=float)
+        """From (x, y, vx, vy) (bias 0 ± its prior) or (x, y, vx, vy, b) and its covariance."""
+        self.x, self.p = _with_bias(np.asarray(x, dtype=float).reshape(-1), np.asarray(p, dtype=float),
+                                    self.bias_var0)  # fmt: skip
         if self.static:
             self.x, self.p = predict_static(self.x, self.p, 0.0, 0.0)
 
     def inflate(self, factor: float, pos_sigma_max_m: float, speed_max_mps: float) -> None:
-        """Scale the covariance (re-acquisition), keeping each block below its cap."""
-        p = self.p * factor
+        """Scale the kinematic covariance (re-acquisition), keeping each block below its cap.
+
+        The bias keeps its variance; its correlation with the old kinematic state is dropped
+        (the block-diagonal result stays positive definite).
+        """
+        p = self.p[:4, :4] * factor
         pos_max = float(np.max(np.linalg.eigvalsh(p[0:2, 0:2])))
         if pos_max > pos_sigma_max_m**2:
             p[0:2, :] *= pos_sigma_max_m / math.sqrt(pos_max)
@@ -182,8 +275,22 @@ class BearingEkf:
         if vel_max > speed_max_mps**2:
             p[2:4, :] *= speed_max_mps / math.sqrt(vel_max)
             p[:, 2:4] *= speed_max_mps / math.sqrt(vel_max)
-        self.p = 0.5 * (p + p.T)
         if self.static:
-            self.p[2:4, :] = 0.0
-            self.p[:, 2:4] = 0.0
-            self.p[2, 2] = self.p[3, 3] = _STATIC_VEL_VAR
+            p[2:4, :] = 0.0
+            p[:, 2:4] = 0.0
+            p[2, 2] = p[3, 3] = _STATIC_VEL_VAR
+        out = np.zeros_like(self.p)
+        out[:4, :4] = 0.5 * (p + p.T)
+        out[-1, -1] = self.p[-1, -1]
+        self.p = out
+
+
+def _with_bias(x: FloatArray, p: FloatArray, bias_var0: float) -> tuple[FloatArray, FloatArray]:
+    """A 5-state (x, y, vx, vy, b) from a 4-state (a fresh bias) or itself."""
+    if x.size == 5:
+        return x.copy(), p.reshape(5, 5).copy()
+    out_x = np.concatenate([x[:4], [0.0]])
+    out_p = np.zeros((5, 5))
+    out_p[:4, :4] = p.reshape(4, 4)
+    out_p[4, 4] = bias_var0
+    return out_x, out_p

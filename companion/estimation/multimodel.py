@@ -48,8 +48,13 @@ class MultiModelFilter:
     __slots__ = ("_misfit", "_reseed_speed_var", "log_w", "models", "mu", "t_s")
 
     def __init__(self, x: FloatArray, p: FloatArray, t_s: float, *, static_prob: float, speed_max_mps: float,
-                 turn: TurnEkf | None = None) -> None:  # fmt: skip
-        models: list[BearingEkf] = [BearingEkf(x, p, t_s, static=True), BearingEkf(x, p, t_s, static=False)]
+                 turn: TurnEkf | None = None, bias_sigma_db: float = 3.0,
+                 bias_walk_db2ps: float = 0.0, velocity_tau_s: float = math.inf) -> None:  # fmt: skip
+        models: list[BearingEkf] = [
+            BearingEkf(x, p, t_s, static=static, bias_sigma_db=bias_sigma_db, bias_walk_db2ps=bias_walk_db2ps,
+                       velocity_tau_s=velocity_tau_s)
+            for static in (True, False)
+        ]
         if turn is not None:
             turn.t_s = float(t_s)
             turn.reset(x, p)
@@ -70,9 +75,15 @@ class MultiModelFilter:
 
     def update(
         self, innovation_at: Callable[[FloatArray], Innovation | None], gate_nis: float, log_odds_max: float,
-        reseed_after_n: int, reseed_sigma_m: float,
+        reseed_after_n: int, reseed_sigma_m: float, outlier_density: float = 0.0,
     ) -> Outcome:  # fmt: skip
-        """Fuse one scalar measurement, linearised per model by ``innovation_at(x)``."""
+        """Fuse one scalar measurement, linearised per model by ``innovation_at(x)``.
+
+        ``outlier_density`` λ > 0 (per unit of the measurement; for bearings the outlier
+        probability over 2π) says a measurement inside the gate may still be an outlier:
+        each model weighs it by β = N(ν; 0, S) / (N(ν; 0, S) + λ) (the probabilistic data
+        association of one measurement), and the models' likelihoods are N + λ.
+        """
         innovations = [innovation_at(m.x) for m in self.models]
         if any(inn is None for inn in innovations):
             return "degenerate"
@@ -82,10 +93,11 @@ class MultiModelFilter:
             return "gated"
         # Robust likelihood: a bearing outside one model's gate counts as no worse than the
         # gate (outliers exist), and is not fused into that model.
-        log_like = np.array([-0.5 * min(nis, gate_nis) - 0.5 * math.log(s) for nis, s in stats])
+        dens = [math.exp(-0.5 * min(nis, gate_nis)) / math.sqrt(2.0 * math.pi * s) for nis, s in stats]
+        log_like = np.array([math.log(d + outlier_density) for d in dens])
         for j, (m, inn) in enumerate(zip(self.models, inns, strict=True)):
             if stats[j][0] <= gate_nis:
-                m.apply(inn)
+                m.apply(inn, dens[j] / (dens[j] + outlier_density))
                 self._misfit[j] = 0
             else:
                 self._misfit[j] += 1
@@ -109,10 +121,8 @@ class MultiModelFilter:
         return "accepted"
 
     def _reseed(self, loser: int, winner: int) -> None:
-        """Restart the losing model from the winner (its position; from a static winner, velocity doubt)."""
-        win = self.models[winner]
-        x = win.x[:4].copy()
-        p = win.p[:4, :4].copy()
+        """Restart the losing model from the winner (its position and bias; from a static winner, velocity doubt)."""
+        x, p = self.models[winner].kinematic_and_bias()
         if winner == 0 and loser != 0:
             p[2:4, :] = 0.0
             p[:, 2:4] = 0.0
@@ -132,6 +142,13 @@ class MultiModelFilter:
             p += mu_i * (pi[:4, :4] + np.outer(d, d))
         return x, 0.5 * (p + p.T)
 
+    def bias(self) -> tuple[float, float]:
+        """Moment-matched mean (dB) and variance of the power bias."""
+        means = np.array([m.x[-1] for m in self.models])
+        var = np.array([m.p[-1, -1] for m in self.models])
+        mean = float(self.mu @ means)
+        return mean, float(self.mu @ (var + (means - mean) ** 2))
+
     def is_finite(self) -> bool:
         # one sum per model: NaN and inf propagate into it
         return all(math.isfinite(float(m.x.sum()) + float(m.p.sum())) for m in self.models)
@@ -145,11 +162,12 @@ class MultiModelFilter:
             m.inflate(factor, pos_sigma_max_m, speed_max_mps)
 
     def forget_velocity(self, pos_sigma_m: float, speed_max_mps: float, static_prob: float) -> None:
-        """After a very long gap: keep the position, reset its and the velocity's uncertainty and the modes."""
+        """After a very long gap: keep the position and the bias, reset the kinematic uncertainty and the modes."""
         x, p = self.combined()
+        b, b_var = self.bias()
         pos_var = max(pos_sigma_m * pos_sigma_m, float(np.max(np.linalg.eigvalsh(p[0:2, 0:2]))))
-        x0 = np.array([x[0], x[1], 0.0, 0.0])
-        p0 = np.diag([pos_var, pos_var, speed_max_mps**2, speed_max_mps**2])
+        x0 = np.array([x[0], x[1], 0.0, 0.0, b])
+        p0 = np.diag([pos_var, pos_var, speed_max_mps**2, speed_max_mps**2, b_var])
         for m in self.models:
             m.reset(x0, p0)
         n_moving = len(self.models) - 1

@@ -77,7 +77,7 @@ class TrackerCounters:
     thinned: int = 0  # unknown jammer, too soon after the last kept bearing
     bad_id: int = 0
     bad_time: int = 0  # NaN, inf or negative time stamp
-    bad_bearing: int = 0  # NaN, inf or absurdly large
+    bad_bearing: int = 0  # NaN (without a power reading), inf or absurdly large
     bad_stddev: int = 0  # NaN, inf, < 0 or above stddev_max_deg (0 is raised to stddev_min_deg)
     bad_vehicle: int = 0  # vehicle position not 3 finite numbers within the mission range
     time_backwards: int = 0
@@ -93,6 +93,8 @@ class TrackerCounters:
     elevation_gated: int = 0
     power_fused: int = 0
     power_gated: int = 0
+    power_other_source: int = 0  # power of a second payload (the track's bias is the first one's): not fused
+    power_only_untracked: int = 0  # an RSSI-only reading of a jammer with no track yet (no prior): dropped
     triangulated: int = 0
     dropped: int = 0  # triangulated tracks the bearings kept contradicting, back to UNKNOWN
     reacquired: int = 0
@@ -119,6 +121,12 @@ class TrackInfo:
     power_sigma_db: float = math.nan  # the power noise learnt so far (NaN: no power fused yet)
 
 
+def _is_number(value: Any) -> bool:
+    """A finite real number (an optional field that was measured)."""
+    v = _as_float(value, None)
+    return v is not None and math.isfinite(v)
+
+
 def _as_float(value: Any, default: float | None = math.nan) -> Any:
     """``float(value)``, or ``default`` for anything that is not a number (strings, None, objects)."""
     if isinstance(value, str | bytes):
@@ -140,6 +148,8 @@ class _Track:
         "last_attempt_t",
         "last_kept_t",
         "last_t",
+        "last_t_of",
+        "power_source",
         "power_var_db2",
         "prior",
         "ring_b",
@@ -158,6 +168,9 @@ class _Track:
         self.height_m = height_m
         self.ekf: MultiModelFilter | None = None
         self.prior: tuple[float, float] | None = None
+        self.last_t_of: dict[int, float] = {}  # per payload (MAVLink component): its last reading's time
+        # The payload whose power the track's bias state describes (one bias per track).
+        self.power_source: int | None = None
         self.last_t: float | None = None  # time of the last message that passed the time checks
         self.time_streak = 0
         self.time_streak_last = math.nan
@@ -230,19 +243,26 @@ class JammerTracker:
             self._counts["received"] += 1
             self._counts["bad_time"] += 1
             return False
+        get_source = getattr(msg, "get_srcComponent", None)
+        source = int(get_source()) if callable(get_source) else 0
         return self.update_bearing(
             t_s, args[0], args[1], args[2], vehicle_xyh,
             elevation_deg=getattr(msg, "elevation_deg", math.nan), power_dbm=getattr(msg, "power_dbm", math.nan),
+            source=source,
         )  # fmt: skip
 
     def update_bearing(
         self, t_s: Any, jammer_id: Any, bearing_deg: Any, stddev_deg: Any, vehicle_xyh: Any, *,
-        elevation_deg: Any = math.nan, power_dbm: Any = math.nan,
+        elevation_deg: Any = math.nan, power_dbm: Any = math.nan, source: int = 0,
     ) -> bool:  # fmt: skip
         """Fuse one bearing (deg, from north clockwise, vehicle to jammer) taken at ``t_s`` from ``vehicle_xyh``.
 
         ``elevation_deg`` and ``power_dbm`` (NaN = not measured, as in JAMMER_BEARING)
         add range information when present; they are fused only with an accepted bearing.
+        A NaN bearing with a power is an RSSI-only reading. ``source`` names the payload
+        (its MAVLink component): readings of several payloads at one time stamp are all used,
+        and the power of the first payload that reports one for a track is fused (each track
+        learns one bias, :mod:`companion.estimation.ekf`).
         Returns True when the bearing was used (fused, or kept for triangulation).
         Never raises: unusable input is counted in :attr:`counters` and dropped.
         """
@@ -262,11 +282,13 @@ class JammerTracker:
             c["bad_time"] += 1
             return False
         b = _as_float(bearing_deg)
-        if not (math.isfinite(b) and abs(b) <= cfg.bearing_abs_max_deg):
+        # An RSSI receiver (power, no direction) reports a NaN bearing: its power alone is fused.
+        rssi_only = isinstance(b, float) and math.isnan(b) and cfg.use_power and _is_number(power_dbm)
+        if not rssi_only and not (math.isfinite(b) and abs(b) <= cfg.bearing_abs_max_deg):
             c["bad_bearing"] += 1
             return False
         sd = _as_float(stddev_deg)
-        if not (math.isfinite(sd) and 0.0 <= sd <= cfg.stddev_max_deg):  # 0 (a perfect sensor) gets the floor
+        if not rssi_only and not (math.isfinite(sd) and 0.0 <= sd <= cfg.stddev_max_deg):  # 0 gets the floor
             c["bad_stddev"] += 1
             return False
         try:
@@ -278,16 +300,27 @@ class JammerTracker:
         if not (abs(vx) <= MAX_COORD_M and abs(vy) <= MAX_COORD_M and abs(vh) <= MAX_COORD_M):  # NaN fails <=
             c["bad_vehicle"] += 1
             return False
-        if not 0.0 <= b < 360.0:
+        if not rssi_only and not 0.0 <= b < 360.0:
             c["wrapped"] += 1
             b = wrap_deg(b)
         track = self._tracks[idx]
-        if not self._time_ok(track, t):
+        if not self._time_ok(track, t, source):
             return False
+        track.last_t_of[source] = t
         if track.last_t is None and track.ekf is not None:
             track.ekf.set_time(t)  # a mission prior describes the jammer when its bearings start
         track.last_t = t
         xyh = np.array([vx, vy, vh])
+        if cfg.use_power and _is_number(power_dbm):
+            if track.power_source is None:
+                track.power_source = source
+            elif track.power_source != source:
+                c["power_other_source"] += 1
+                if rssi_only:
+                    return False
+                power_dbm = math.nan
+        if rssi_only:
+            return self._fuse_rssi(track, t, xyh, float(power_dbm))
         bearing_rad = math.radians(b)
         sigma_rad = math.radians(max(sd, cfg.stddev_min_deg))
         el = self._optional(elevation_deg, 90.0, "bad_elevation") if cfg.use_elevation else math.nan
@@ -307,6 +340,7 @@ class JammerTracker:
         cfg = self.config
         track.triangulated = False
         track.gate_streak = 0
+        track.power_source = None
         track.clear_ring()
         if track.prior is None:
             track.ekf = None
@@ -315,7 +349,7 @@ class JammerTracker:
         p0 = np.diag([cfg.prior_sigma_m**2] * 2 + [cfg.speed_max_mps**2] * 2)
         track.ekf = self._bank(x0, p0, t)
 
-    def _time_ok(self, track: _Track, t: float) -> bool:
+    def _time_ok(self, track: _Track, t: float, source: int) -> bool:
         """Order, rate and jump checks on one jammer's time stamps; re-bases on a confirmed new clock."""
         cfg = self.config
         c = self._counts
@@ -324,7 +358,7 @@ class JammerTracker:
             return True
         if last <= t <= last + cfg.max_predict_s:
             track.time_streak = 0
-            if t - last < cfg.min_interval_s:
+            if t - track.last_t_of.get(source, -math.inf) < cfg.min_interval_s:
                 c["rate_limited"] += 1
                 return False
             return True
@@ -339,6 +373,7 @@ class JammerTracker:
             return False
         c["time_rebased"] += 1
         track.time_streak = 0
+        track.last_t_of.clear()  # the payloads' times of the old clock
         if track.ekf is not None:
             # The real elapsed time is unknown (or too long to predict through): keep the
             # position, forget the velocity.
@@ -367,7 +402,8 @@ class JammerTracker:
         ekf.predict_to(t, cfg.accel_psd_m2ps3, cfg.static_walk_m2ps)
         r_min = cfg.min_range_m
         gates = (cfg.gate_nis, cfg.log_odds_max, cfg.reacquire_after_n, cfg.reseed_sigma_m)
-        out = ekf.update(lambda x: bearing_innovation(x, bearing_rad, sigma_rad, xyh, r_min), *gates)
+        density = cfg.bearing_outlier_prob / (2.0 * math.pi)  # a reflection comes from anywhere around
+        out = ekf.update(lambda x: bearing_innovation(x, bearing_rad, sigma_rad, xyh, r_min), *gates, density)
         if out == "accepted":
             if not math.isnan(elevation_rad):
                 h_j = track.height_m
@@ -375,11 +411,7 @@ class JammerTracker:
                                 *gates)  # fmt: skip
                 c["elevation_fused" if el == "accepted" else "elevation_gated"] += 1
             if not math.isnan(power_dbm):
-                h_j, ref, alpha = track.height_m, self._ref_dbm[track.index], self._alpha
-                s_db = self._power_sigma_db(ekf, track, power_dbm, xyh)
-                pw = ekf.update(lambda x: power_innovation(x, power_dbm, s_db, xyh, h_j, ref, alpha, r_min),
-                                *gates)  # fmt: skip
-                c["power_fused" if pw == "accepted" else "power_gated"] += 1
+                self._fuse_power(ekf, track, power_dbm, xyh)
             if not ekf.is_finite():
                 raise ArithmeticError("non-finite EKF state")
             ekf.limit_speed(cfg.speed_max_mps)
@@ -406,13 +438,50 @@ class JammerTracker:
             c["reacquired"] += 1
         return False
 
+    def _fuse_power(self, ekf: MultiModelFilter, track: _Track, power_dbm: float, xyh: FloatArray) -> str:
+        """The received power through the path loss of (6)-(7) and the power bias (:mod:`companion.estimation.ekf`)."""
+        cfg = self.config
+        h_j, ref, alpha, r_min = track.height_m, self._ref_dbm[track.index], self._alpha, cfg.min_range_m
+        s_db = self._power_sigma_db(ekf, track, power_dbm, xyh)
+        gates = (cfg.gate_nis, cfg.log_odds_max, cfg.reacquire_after_n, cfg.reseed_sigma_m)
+        out = ekf.update(lambda x: power_innovation(x, power_dbm, s_db, xyh, h_j, ref, alpha, r_min, x[-1]), *gates)
+        self._counts["power_fused" if out == "accepted" else "power_gated"] += 1
+        return out
+
+    def _fuse_rssi(self, track: _Track, t: float, xyh: FloatArray, power_dbm: float) -> bool:
+        """An RSSI-only reading: the power updates a track that exists (a mission prior); nothing starts one yet."""
+        c = self._counts
+        ekf = track.ekf
+        if ekf is None or not abs(power_dbm) <= 250.0:
+            c["power_only_untracked" if ekf is None else "bad_power"] += 1
+            return False
+        try:
+            ekf.predict_to(t, self.config.accel_psd_m2ps3, self.config.static_walk_m2ps)
+            out = self._fuse_power(ekf, track, power_dbm, xyh)
+            if not ekf.is_finite():
+                raise ArithmeticError("non-finite EKF state")
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+            c["internal_error"] += 1
+            self._restart(track, t)
+            return False
+        if out == "accepted":
+            ekf.limit_speed(self.config.speed_max_mps)
+            c["accepted"] += 1
+            return True
+        c["degenerate" if out == "degenerate" else "gated"] += 1
+        return False
+
     def _bank(self, x0: FloatArray, p0: FloatArray, t: float) -> MultiModelFilter:
         cfg = self.config
+        b_sigma, b_walk = cfg.power_bias_sigma_db, cfg.power_bias_walk_db2ps
         turn = None
         if cfg.turn_model:
             turn = TurnEkf(x0, p0, t, q_turn=cfg.turn_accel_psd_m2ps3, q_omega=cfg.turn_rate_psd_rad2ps3,
-                           omega_sigma_rps=cfg.turn_rate_sigma_rps)  # fmt: skip
-        return MultiModelFilter(x0, p0, t, static_prob=cfg.static_prob, speed_max_mps=cfg.speed_max_mps, turn=turn)
+                           omega_sigma_rps=cfg.turn_rate_sigma_rps, bias_sigma_db=b_sigma,
+                           bias_walk_db2ps=b_walk)  # fmt: skip
+        return MultiModelFilter(x0, p0, t, static_prob=cfg.static_prob, speed_max_mps=cfg.speed_max_mps, turn=turn,
+                                bias_sigma_db=b_sigma, bias_walk_db2ps=b_walk,
+                                velocity_tau_s=cfg.velocity_tau_s)  # fmt: skip
 
     def _power_sigma_db(self, ekf: MultiModelFilter, track: _Track, power_dbm: float, xyh: FloatArray) -> float:
         """The power measurement's 1-sigma, learnt from the innovations (Sage-Husa, Mehra 1970).
@@ -429,10 +498,12 @@ class JammerTracker:
         if math.isnan(track.power_var_db2):
             track.power_var_db2 = cfg.power_sigma_db**2
         x, p = ekf.combined()
+        b, b_var = ekf.bias()
         inn = power_innovation(x, power_dbm, cfg.power_sigma_db, xyh, track.height_m, self._ref_dbm[track.index],
-                               self._alpha, cfg.min_range_m)  # fmt: skip
+                               self._alpha, cfg.min_range_m, b)  # fmt: skip
         if inn is not None:
-            hph = inn.hx * inn.hx * p[0, 0] + 2.0 * inn.hx * inn.hy * p[0, 1] + inn.hy * inn.hy * p[1, 1]
+            # (The range-bias correlation is left out: the sample only sizes the noise.)
+            hph = inn.hx * inn.hx * p[0, 0] + 2.0 * inn.hx * inn.hy * p[0, 1] + inn.hy * inn.hy * p[1, 1] + b_var
             lo, hi = cfg.power_sigma_min_db**2, cfg.power_sigma_max_db**2
             sample = min(max(inn.nu * inn.nu - float(hph), 0.0), hi)
             d = cfg.power_noise_forgetting
@@ -469,14 +540,42 @@ class JammerTracker:
         )
         if not isinstance(result, Fix):
             return
-        p0 = np.zeros((4, 4))
+        p0 = np.zeros((5, 5))
         p0[0:2, 0:2] = result.cov
         p0[2, 2] = p0[3, 3] = cfg.speed_max_mps**2
-        x0 = np.array([result.position[0], result.position[1], 0.0, 0.0])
+        x0 = np.array([result.position[0], result.position[1], 0.0, 0.0, 0.0])
+        p0[4, 4] = cfg.power_bias_sigma_db**2
+        known = self._payload_bias(track)
+        if known is not None:
+            # The payload's bias is known from its other tracks; this jammer's EIRP may differ from the mission's.
+            x0[4], p0[4, 4] = known[0], known[1] + cfg.jammer_eirp_sigma_db**2
         track.ekf = self._bank(x0, p0, t)
         track.triangulated = True
         track.clear_ring()
         self._counts["triangulated"] += 1
+
+    def _payload_bias(self, track: _Track) -> tuple[float, float] | None:
+        """The power bias of ``track``'s payload as its other tracks know it (inverse-variance mean), if any.
+
+        A bias is the payload's calibration plus each jammer's EIRP error: a track started late
+        (triangulated) begins from what the payload's other tracks learnt, not from 0 ± the prior,
+        so its power gives it a range at once instead of being absorbed by a bias the bearings of a
+        short baseline cannot separate from the range.
+        """
+        if track.power_source is None:
+            return None
+        weight = weighted = 0.0
+        for other in self._tracks:
+            if other is track or other.ekf is None or other.power_source != track.power_source:
+                continue
+            b, b_var = other.ekf.bias()
+            if b_var >= self.config.power_bias_sigma_db**2 * 0.5:
+                continue  # that track has not learnt it either
+            weight += 1.0 / b_var
+            weighted += b / b_var
+        if weight == 0.0:
+            return None
+        return weighted / weight, 1.0 / weight
 
     # -- output -------------------------------------------------------------
 

@@ -1,4 +1,4 @@
-"""Coordinated-turn EKF of one jammer: (x, y, vx, vy, ω), a constant speed on a circle.
+"""Coordinated-turn EKF of one jammer: (x, y, vx, vy, ω, b), a constant speed on a circle.
 
 A jammer flying a circle (the paper's second jammer circles at 4.2 m/s on 30 m)
 accelerates all the time; a nearly-constant-velocity model can follow it only
@@ -15,8 +15,9 @@ Prediction over T with s = sin ωT, c = cos ωT:
 
 linearised in (x, y, vx, vy, ω); the process noise is a small white acceleration
 on the velocity (as :func:`companion.estimation.ekf.predict_cv`) and a random walk of ω.
-The measurements (azimuth, elevation, power) touch only (x, y), so the EKF update
-of :class:`~companion.estimation.ekf.BearingEkf` applies unchanged.
+The power bias b (:mod:`companion.estimation.ekf`) is the last component, carried as a
+constant. The measurements touch only (x, y) and b, so the EKF update of
+:class:`~companion.estimation.ekf.BearingEkf` applies unchanged.
 """
 
 from __future__ import annotations
@@ -45,12 +46,13 @@ def _ct_terms(w: float, t: float) -> tuple[float, float, float, float]:
 
 
 def predict_ct(x: FloatArray, p: FloatArray, dt_s: float, q: float, q_omega: float) -> tuple[FloatArray, FloatArray]:
-    """Coordinated-turn prediction of mean ``x`` (5,) and covariance ``p`` (5, 5) by ``dt_s`` >= 0."""
+    """Coordinated-turn prediction of mean ``x`` (5 or 6,) and covariance ``p`` by ``dt_s`` >= 0 (a 6th: the bias)."""
     vx, vy, w = float(x[2]), float(x[3]), float(x[4])
     a, b, da, db = _ct_terms(w, dt_s)
     s, c = math.sin(w * dt_s), math.cos(w * dt_s)
-    x_new = np.array([x[0] + a * vx - b * vy, x[1] + b * vx + a * vy, c * vx - s * vy, s * vx + c * vy, w])
-    f = np.eye(5)
+    x_new = x.copy()
+    x_new[0:5] = [x[0] + a * vx - b * vy, x[1] + b * vx + a * vy, c * vx - s * vy, s * vx + c * vy, w]
+    f = np.eye(x.shape[0])
     f[0, 2], f[0, 3], f[0, 4] = a, -b, da * vx - db * vy
     f[1, 2], f[1, 3], f[1, 4] = b, a, db * vx + da * vy
     f[2, 2], f[2, 3], f[2, 4] = c, -s, -dt_s * (s * vx + c * vy)
@@ -67,7 +69,7 @@ def predict_ct(x: FloatArray, p: FloatArray, dt_s: float, q: float, q_omega: flo
 
 
 class TurnEkf(BearingEkf):
-    """A :class:`BearingEkf` whose state carries the turn rate ω (rad/s) as a fifth component.
+    """A :class:`BearingEkf` whose state carries the turn rate ω (rad/s) as a fifth component, the bias sixth.
 
     ``predicted``/``predict_to`` take the CV filter's (q, q_static) arguments and use
     this model's own noises instead (the bank calls every model the same way).
@@ -76,35 +78,41 @@ class TurnEkf(BearingEkf):
     __slots__ = ("omega_var0", "q_omega", "q_turn")
 
     def __init__(self, x: FloatArray, p: FloatArray, t_s: float, *, q_turn: float, q_omega: float,
-                 omega_sigma_rps: float) -> None:  # fmt: skip
+                 omega_sigma_rps: float, bias_sigma_db: float = 3.0, bias_walk_db2ps: float = 0.0) -> None:  # fmt: skip
         self.q_turn = q_turn
         self.q_omega = q_omega
         self.omega_var0 = omega_sigma_rps * omega_sigma_rps
-        super().__init__(np.zeros(4), np.eye(4), t_s, static=False)
-        self.reset(x, p)
+        super().__init__(x, p, t_s, static=False, bias_sigma_db=bias_sigma_db, bias_walk_db2ps=bias_walk_db2ps)
 
     def predicted(self, dt_s: float, q: float, q_static: float) -> tuple[FloatArray, FloatArray]:
-        return predict_ct(self.x, self.p, dt_s, self.q_turn, self.q_omega)
+        x, p = predict_ct(self.x, self.p, dt_s, self.q_turn, self.q_omega)
+        p[-1, -1] += self.bias_walk * dt_s
+        return x, p
 
     def reset(self, x: FloatArray, p: FloatArray) -> None:
-        """From a 4-state (ω unknown: 0 ± its prior) or a 5-state mean and covariance."""
+        """From (x, y, vx, vy), (x, y, vx, vy, b) (ω unknown: 0 ± its prior) or the whole (x, y, vx, vy, ω, b)."""
         xa = np.asarray(x, dtype=float).reshape(-1)
         pa = np.asarray(p, dtype=float)
-        if xa.size == 5:
-            self.x, self.p = xa.copy(), pa.reshape(5, 5).copy()
+        if xa.size == 6:
+            self.x, self.p = xa.copy(), pa.reshape(6, 6).copy()
             return
-        self.x = np.concatenate([xa[:4], [0.0]])
-        self.p = np.zeros((5, 5))
-        self.p[:4, :4] = pa.reshape(4, 4)
+        x5, p5 = BearingEkf(xa, pa, self.t_s, bias_sigma_db=math.sqrt(self.bias_var0)).kinematic_and_bias()
+        idx = [0, 1, 2, 3, 5]  # where (x, y, vx, vy, b) go; ω is 4
+        self.x = np.zeros(6)
+        self.x[idx] = x5
+        self.p = np.zeros((6, 6))
+        self.p[np.ix_(idx, idx)] = p5
         self.p[4, 4] = self.omega_var0
 
     def inflate(self, factor: float, pos_sigma_max_m: float, speed_max_mps: float) -> None:
         w_var = min(float(self.p[4, 4]) * factor, self.omega_var0)
         sub = BearingEkf(self.x[:4], self.p[:4, :4], self.t_s)
         sub.inflate(factor, pos_sigma_max_m, speed_max_mps)
-        self.p[:4, :4] = sub.p
-        self.p[4, :4] = self.p[:4, 4] = 0.0
+        b_var = float(self.p[5, 5])
+        self.p = np.zeros((6, 6))
+        self.p[:4, :4] = sub.p[:4, :4]
         self.p[4, 4] = w_var
+        self.p[5, 5] = b_var
 
     def limit_speed(self, speed_max_mps: float) -> None:
         super().limit_speed(speed_max_mps)

@@ -23,6 +23,12 @@ BEARING_STAMP_TRUST_S = 2.0  # vehicle s: a bearing stamp further from now is no
 PLAN_SIGMA = 1.0
 
 
+def _source(rx: Any) -> int:
+    """The payload a reading came from: its MAVLink component (0 when the message does not say)."""
+    get = getattr(rx, "get_srcComponent", None)
+    return int(get()) if callable(get) else 0
+
+
 class JammerService:
     """Bearings from ``link`` into a :class:`JammerTracker`, taken where the vehicle was (``view``)."""
 
@@ -41,7 +47,8 @@ class JammerService:
                     if st is not None:
                         t_s, p = self.bearing_time_and_place(rx, st)
                         self.tracker.update_bearing(t_s, rx.jammer_id, rx.bearing_deg, rx.stddev_deg, p,
-                                                    elevation_deg=rx.elevation_deg, power_dbm=rx.power_dbm)
+                                                    elevation_deg=rx.elevation_deg, power_dbm=rx.power_dbm,
+                                                    source=_source(rx))  # fmt: skip
             except LinkLost:
                 await asyncio.sleep(wall_s(0.5))
 

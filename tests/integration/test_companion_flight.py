@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from companion.motion import jammers_xy
 from companion.runtime.app import Companion
 from companion.runtime.autopilot import sleep_until
 from companion.runtime.config import RuntimeConfig
@@ -76,10 +77,21 @@ def test_simulate_cli_paper_dynamic_px4(tmp_path: Path) -> None:
     # Jamming shaped the plan: the record holds corridors cut by the two jammers.
     lines = [json.loads(x) for x in (tmp_path / "planner.jsonl").read_text().splitlines()]
     assert any(c.get("polygon") for ln in lines for c in ln["corridors"])
-    # Jammer tracking from 2-degree bearings: the target is <= 10 m at the end (met in every measured
-    # flight, worst 8.3 m); this regression guard leaves room for one unlucky final bearing.
+    # Jammer tracking from the SITL's realistic payload (faded, biased power, reflections): the final
+    # error varies with the seed (bench.sensing: median 21 m, p95 108 m over 20 seeds, open loop), so
+    # the guard is that the tracker knows its error: the truth lies within the 99.9 % ellipse of the
+    # covariance the planner was given (NEES <= 13.8, 2 dof) at >= 90 % of the replans.
     errors = summary["jammer_error_m"]
-    assert set(errors) == {"j1", "j2"} and max(errors.values()) <= 15.0, errors
+    assert set(errors) == {"j1", "j2"} and all(math.isfinite(e) for e in errors.values()), errors
+    mission = load_mission(path)
+    nees = []
+    for ln in lines:
+        truth = jammers_xy(mission, float(ln["t_s"]))
+        for est in ln.get("jammers") or []:
+            e = np.asarray(est["position"]) - truth[[j.id for j in mission.jammers].index(est["id"])]
+            nees.append(float(e @ np.linalg.solve(np.asarray(est["cov"]), e)))
+    assert len(nees) >= 20
+    assert np.mean(np.asarray(nees) <= 13.8) >= 0.9, sorted(nees)[-10:]
 
 
 def test_simulate_cli_paper_dynamic_ardupilot(tmp_path: Path) -> None:

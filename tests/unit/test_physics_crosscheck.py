@@ -34,7 +34,7 @@ from companion.estimation.ekf import bearing_innovation, elevation_innovation, p
 from companion.motion import jammer_xy, jammers_xy
 from companion.planning.channel import Channel
 from companion.planning.corridor import worst_case_sinr
-from sitl.bearing import BearingSensor
+from sitl.bearing import DirectionFinder
 from sitl.jammers import JammerTruth
 from sitl.physics.channel import RadioChannel, reference_gain
 from sitl.physics.fading import k_factor_linear, rician_power_gain
@@ -217,7 +217,7 @@ def bearing_differences() -> _Worst:
     for m, _, jam, pts in _worlds():
         if not jam.shape[0]:
             continue
-        sensor = BearingSensor(RadioChannel.from_mission(m), 0.0, rng)  # noise-free: the geometry itself
+        sensor = DirectionFinder.exact(RadioChannel.from_mission(m), 0.0, rng)  # noise-free: the geometry itself
         alpha = m.radio.path_loss_exponent
         for p in pts:
             for s in sensor.measure(p, jam):

@@ -6,7 +6,7 @@ import functools
 import math
 import tracemalloc
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,9 @@ from uavdc.dialect import uavdc as mavlink
 from uavdc.mission import Mission, load_mission, parse_mission
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+# Tests of an unbiased power model use a tracker told that its payload is calibrated (bias prior ~0);
+# the default tracker doubts the calibration by 3 dB (test_a_biased_payload_is_learnt_...).
+CALIBRATED = TrackerConfig(power_bias_sigma_db=0.01)
 FloatArray = NDArray[np.float64]
 
 
@@ -82,6 +85,7 @@ def _fly(
     outlier_fraction: float = 0.0,
     power: bool = False,
     power_fading: bool = True,
+    power_bias_db: float = 0.0,
     elevation: bool = False,
     path: Callable[[float], FloatArray] | None = None,
     tracker: JammerTracker | None = None,
@@ -118,7 +122,7 @@ def _fly(
                 if not power_fading:
                     h = 1.0
                 gain = m.radio.mu0 * abs(h) ** 2 / d**m.radio.path_loss_exponent
-                pw = 10.0 * math.log10(jam.tx_power_mw * gain)
+                pw = 10.0 * math.log10(jam.tx_power_mw * gain) + power_bias_db
             el = math.nan
             if elevation:
                 dh = jam.height_m - v[2]
@@ -161,11 +165,12 @@ def test_covariance_shrinks_with_more_bearings() -> None:
 
 
 def test_dynamic_jammers_with_power_track_within_10_m_near_the_vehicle() -> None:
-    """paper-dynamic-jamming: j1 ping-pongs, j2 circles; bearings 5 Hz / 2 deg plus received power."""
+    """paper-dynamic-jamming: j1 ping-pongs, j2 circles; bearings 5 Hz / 2 deg plus unbiased received power
+    (a tracker told its payload is calibrated)."""
     m = _mission("paper-dynamic-jamming")
     near, final = [], []
     for seed in (1, 2, 3):
-        f = _fly(m, seed, power=True)
+        f = _fly(m, seed, power=True, tracker=JammerTracker(m, config=CALIBRATED))
         assert f.tracker.counters.power_fused > 0.9 * f.tracker.counters.accepted
         assert all(f.tracker.info(j).static_probability < 0.1 for j in range(2))  # it knows they move
         near.append(f.errors[(f.ranges < 100.0) & (f.times[:, None] > 10.0)])
@@ -216,15 +221,18 @@ def test_radius_contains_the_truth_in_95_percent_of_a_monte_carlo_run() -> None:
 
 def test_radius_grows_with_the_prediction_horizon() -> None:
     m = _mission("paper-dynamic-jamming")
-    # Without the turn hypothesis the prediction is exactly constant-velocity (checked below).
-    f = _fly(m, 7, duration_s=20.0, tracker=JammerTracker(m, config=TrackerConfig(turn_model=False)))
+    # Without the turn hypothesis the prediction is exactly the velocity's decay (checked below).
+    cfg = TrackerConfig(turn_model=False)
+    f = _fly(m, 7, duration_s=20.0, tracker=JammerTracker(m, config=cfg))
     now = f.tracker.estimate(0, 20.0)
     later = f.tracker.estimate(0, 20.0, horizon_s=10.0)
     assert later.radius_m > now.radius_m
     assert np.array_equal(later.position, now.position)  # the horizon widens, it does not move
     ahead = f.tracker.estimate(0, 30.0)
     assert ahead.radius_m > now.radius_m
-    assert np.allclose(ahead.position, now.position + 10.0 * now.velocity, atol=1e-6)  # constant velocity
+    # The moving model's velocity decays with tau (the static one stays put): x + tau (1 - e^(-10/tau)) v.
+    reach = cfg.velocity_tau_s * (1.0 - math.exp(-10.0 / cfg.velocity_tau_s))
+    assert np.allclose(ahead.position, now.position + reach * now.velocity, atol=1e-6)
 
 
 def test_estimates_do_not_change_the_filter() -> None:
@@ -290,7 +298,7 @@ def test_no_prior_jammers_are_triangulated() -> None:
 
 def test_moving_no_prior_jammers_are_triangulated() -> None:
     m = _mission("paper-dynamic-jamming", drop_priors=True)
-    f = _fly(m, 13, power=True)
+    f = _fly(m, 13, power=True, tracker=JammerTracker(m, config=CALIBRATED))
     assert f.tracker.counters.triangulated >= 2
     assert f.status[-1] == (TrackStatus.TRACKING, TrackStatus.TRACKING)
     assert np.all(f.inside[-1])
@@ -586,17 +594,18 @@ def test_config_rejects_nonsense(bad: dict[str, float]) -> None:
 
 @pytest.mark.parametrize(("name", "limit_m"), [("paper-static-jamming", 10.0), ("paper-dynamic-jamming", 15.0)])
 def test_bearings_from_the_sitl_sensor_converge(name: str, limit_m: float) -> None:
-    """The SITL's payload (2 deg bearings; exact elevation and power): conventions agree, and at 60 s
-    the error is <= 10 m, except for the circling j2 seen from 340 m (p90 over 20 seeds: 10.9 m)."""
-    from sitl.bearing import BearingSensor
+    """The SITL's exact payload (2 deg bearings; exact elevation and power, a tracker told it is calibrated):
+    conventions agree, and at 60 s the error is <= 10 m, except for the circling j2 seen from 340 m (p90 over
+    20 seeds: 10.9 m)."""
+    from sitl.bearing import DirectionFinder
     from sitl.physics.channel import RadioChannel
 
     m = _mission(name)
     truth = JammerTruth(m)
     path = _mission_path(m, 10.0)
     for seed in (21, 22):
-        sensor = BearingSensor(RadioChannel.from_mission(m), 2.0, np.random.default_rng(seed))
-        trk = JammerTracker(m)
+        sensor = DirectionFinder.exact(RadioChannel.from_mission(m), 2.0, np.random.default_rng(seed))
+        trk = JammerTracker(m, config=CALIBRATED)
         for k in range(1, 301):
             t = k / 5.0
             v = path(t)
@@ -644,8 +653,9 @@ def test_a_precise_power_sensor_is_trusted_and_shrinks_the_range_error() -> None
     estimate's radius still contains the truth."""
     m = _mission("paper-dynamic-jamming")
     fixed = _fly(m, seed=2, duration_s=90.0, power=True, power_fading=False,
-                 tracker=JammerTracker(m, config=TrackerConfig(adapt_power_noise=False)))
-    learnt = _fly(m, seed=2, duration_s=90.0, power=True, power_fading=False)
+                 tracker=JammerTracker(m, config=replace(CALIBRATED, adapt_power_noise=False)))
+    learnt = _fly(m, seed=2, duration_s=90.0, power=True, power_fading=False,
+                  tracker=JammerTracker(m, config=CALIBRATED))
     floor = TrackerConfig().power_sigma_min_db
     assert all(learnt.tracker.info(j).power_sigma_db == pytest.approx(floor) for j in range(len(m.jammers)))
     last = slice(-30, None)
@@ -674,3 +684,92 @@ def test_the_turn_hypothesis_follows_a_circling_jammer() -> None:
         errs[turn] = (float(np.mean(now_e)), float(np.mean(ahead_e)))
     assert errs[True][0] < 0.8 * errs[False][0], errs
     assert errs[True][1] < errs[False][1], errs
+
+
+@pytest.mark.parametrize("bias_db", [3.0, -3.0])
+def test_a_biased_payload_is_learnt_and_does_not_move_the_jammers(bias_db: float) -> None:
+    """Faded power readings 3 dB off (a payload's calibration): the bias state learns the offset and the
+    static jammers end within a few metres; a tracker that believes the payload calibrated is pulled off
+    in range by tens of metres (the bias taken for a range of 10^(3/20) = 1.41 times the true one)."""
+    m = _mission("paper-static-jamming")
+    learnt = _fly(m, 4, power=True, power_bias_db=bias_db)
+    trusted = _fly(m, 4, power=True, power_bias_db=bias_db, tracker=JammerTracker(m, config=CALIBRATED))
+    ekf = learnt.tracker._tracks[0].ekf
+    assert ekf is not None
+    b, b_var = ekf.bias()
+    assert b == pytest.approx(bias_db, abs=max(1.0, 3.0 * math.sqrt(b_var)))
+    assert float(np.max(learnt.errors[-1])) <= 10.0, learnt.errors[-1]
+    assert float(np.max(trusted.errors[-1])) >= 3.0 * float(np.max(learnt.errors[-1])), trusted.errors[-1]
+    assert np.all(learnt.inside[-1])
+
+
+def test_a_bearing_inside_the_gate_that_may_be_a_reflection_moves_the_state_less() -> None:
+    """The one-measurement PDA update: x + β K ν, P − β K S Kᵀ + β(1 − β) ν² K Kᵀ (β the inlier probability)."""
+    from companion.estimation.ekf import BearingEkf, Innovation
+
+    x0, p0 = np.array([100.0, 0.0, 0.0, 0.0]), np.diag([400.0, 400.0, 1.0, 1.0])
+    inn = Innovation(nu=0.2, hx=0.0, hy=0.01, r_var=0.035**2)
+    full, soft, prior = BearingEkf(x0, p0, 0.0), BearingEkf(x0, p0, 0.0), BearingEkf(x0, p0, 0.0)
+    full.apply(inn)
+    soft.apply(inn, 0.4)
+    ph = prior.p[:, 1] * inn.hy
+    k = ph / (float(ph[1] * inn.hy) + inn.r_var)
+    assert soft.x == pytest.approx(prior.x + 0.4 * k * inn.nu)
+    assert abs(soft.x[1]) < abs(full.x[1])
+    assert soft.p == pytest.approx(prior.p - 0.4 * np.outer(k, ph) + 0.4 * 0.6 * inn.nu**2 * np.outer(k, k))
+    assert soft.p[1, 1] > full.p[1, 1]
+
+
+def test_an_rssi_only_payload_refines_a_prior_and_cannot_start_a_track() -> None:
+    """Power readings with no bearing (NaN): fused into a track that has a prior; without a prior they are
+    counted and dropped (an RSSI receiver cannot triangulate)."""
+    m = _mission("paper-static-jamming")
+    truth = JammerTruth(m)
+    true0 = truth.position_xy(0.0)
+    # Priors 40 m off the truth: the power alone must bring them in.
+    raw = m.model_dump()
+    for i, j in enumerate(raw["jammers"]):
+        j["prior"] = [float(true0[i][0]) + 40.0, float(true0[i][1]) - 20.0]
+    m = parse_mission(raw)
+    trk = JammerTracker(m, config=CALIBRATED)
+    path = _mission_path(m, 10.0)
+    kf = 10.0 ** (m.radio.rician_k_db / 10.0)
+    rng = np.random.default_rng(3)
+    for k in range(1, 301):
+        t = k / 5.0
+        v = path(t)
+        for j, jam in enumerate(m.jammers):
+            q = truth.position_xy(t)[j]
+            d = math.sqrt((q[0] - v[0]) ** 2 + (q[1] - v[1]) ** 2 + (jam.height_m - v[2]) ** 2)
+            h = math.sqrt(kf / (kf + 1.0)) + math.sqrt(0.5 / (kf + 1.0)) * complex(*rng.standard_normal(2))
+            pw = 10.0 * math.log10(jam.tx_power_mw * m.radio.mu0 * abs(h) ** 2 / d**m.radio.path_loss_exponent)
+            trk.update_bearing(t, j, math.nan, math.nan, v, power_dbm=pw)
+    c = trk.counters
+    assert c.bad_bearing == 0 and c.bad_stddev == 0
+    assert c.accepted > 0.9 * c.received and c.power_fused == c.accepted
+    final = trk.error_m(60.0, truth.position_xy(60.0))
+    off = math.hypot(40.0, 20.0)
+    assert np.all(final < off) and float(np.mean(final)) < 0.5 * off, final  # 10 and 33 m of 45 m here
+    no_prior = _mission("paper-static-jamming", drop_priors=True)
+    blind = JammerTracker(no_prior)
+    assert not blind.update_bearing(1.0, 0, math.nan, math.nan, (0.0, 0.0, 30.0), power_dbm=-60.0)
+    assert blind.counters.power_only_untracked == 1 and blind.status(0) is TrackStatus.UNKNOWN
+    assert not blind.update_bearing(1.5, 0, math.nan, 2.0, (0.0, 0.0, 30.0))  # neither bearing nor power
+    assert blind.counters.bad_bearing == 1
+
+
+def test_two_payloads_at_one_stamp_are_both_used_and_only_the_first_ones_power() -> None:
+    """Two direction finders report the same jammer at the same time stamp: both bearings are fused (not a
+    duplicate), and the track's single bias state stays with the first payload's power."""
+    m = _mission("paper-static-jamming")
+    trk = JammerTracker(m)
+    v = (0.0, 0.0, 30.0)
+    for k in range(1, 11):
+        t = k * 0.2
+        assert trk.update_bearing(t, 0, 62.0, 2.0, v, power_dbm=-50.0, source=158)
+        assert trk.update_bearing(t, 0, 62.5, 2.0, v, power_dbm=-47.0, source=25)
+    c = trk.counters
+    assert c.accepted == 20 and c.rate_limited == 0
+    assert c.power_fused + c.power_gated == 10 and c.power_other_source == 10
+    assert trk.update_bearing(2.0, 0, 62.0, 2.0, v, source=158) is False  # a true duplicate still is one
+    assert trk.counters.rate_limited == 1

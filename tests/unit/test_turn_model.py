@@ -50,9 +50,12 @@ def test_the_covariance_propagates_with_the_true_jacobian(w: float) -> None:
 
 
 def test_reset_from_a_four_state_adds_the_turn_rate_prior() -> None:
-    f = TurnEkf(np.array([1.0, 2.0, 3.0, 4.0]), np.eye(4), 0.0, q_turn=0.1, q_omega=1e-4, omega_sigma_rps=0.3)
-    assert f.x.shape == (5,) and f.x[4] == 0.0
+    f = TurnEkf(np.array([1.0, 2.0, 3.0, 4.0]), np.eye(4), 0.0, q_turn=0.1, q_omega=1e-4, omega_sigma_rps=0.3,
+                bias_sigma_db=2.0)  # fmt: skip
+    assert f.x.shape == (6,) and f.x[4] == 0.0 and f.x[5] == 0.0  # (x, y, vx, vy, ω, power bias)
     assert f.p[4, 4] == pytest.approx(0.09) and np.all(f.p[4, :4] == 0.0)
+    assert f.p[5, 5] == pytest.approx(4.0) and np.all(f.p[5, :5] == 0.0)
+    assert f.bias == (0.0, pytest.approx(4.0))
     f.x[4] = 5.0
     f.limit_speed(10.0)
     assert abs(f.x[4]) <= 0.9 + 1e-12  # turn rate kept plausible (3 sigma of its prior)

@@ -17308,9 +17308,9 @@ class MAVLink(object):
 
         time_usec                 : Timestamp (time since system boot). [us] (type:uint64_t)
         jammer_id                 : Jammer index (0-based, mission order). (type:uint8_t)
-        bearing_deg               : Azimuth from north, clockwise, 0..360, vehicle to emitter. [deg] (type:float)
+        bearing_deg               : Azimuth from north, clockwise, 0..360, vehicle to emitter; NaN if not measured (an RSSI-only receiver). [deg] (type:float)
         elevation_deg             : Elevation above horizontal; NaN if not measured. [deg] (type:float)
-        stddev_deg                : 1-sigma bearing uncertainty. [deg] (type:float)
+        stddev_deg                : 1-sigma bearing uncertainty; NaN without a bearing. [deg] (type:float)
         power_dbm                 : Received jammer power; NaN if not measured. [dBm] (type:float)
 
         """
@@ -17323,9 +17323,9 @@ class MAVLink(object):
 
         time_usec                 : Timestamp (time since system boot). [us] (type:uint64_t)
         jammer_id                 : Jammer index (0-based, mission order). (type:uint8_t)
-        bearing_deg               : Azimuth from north, clockwise, 0..360, vehicle to emitter. [deg] (type:float)
+        bearing_deg               : Azimuth from north, clockwise, 0..360, vehicle to emitter; NaN if not measured (an RSSI-only receiver). [deg] (type:float)
         elevation_deg             : Elevation above horizontal; NaN if not measured. [deg] (type:float)
-        stddev_deg                : 1-sigma bearing uncertainty. [deg] (type:float)
+        stddev_deg                : 1-sigma bearing uncertainty; NaN without a bearing. [deg] (type:float)
         power_dbm                 : Received jammer power; NaN if not measured. [dBm] (type:float)
 
         """

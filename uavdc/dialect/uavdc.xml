@@ -9,9 +9,9 @@
       <description>Bearing from the vehicle to a jamming emitter, measured by a direction-finding payload.</description>
       <field type="uint64_t" name="time_usec" units="us">Timestamp (time since system boot).</field>
       <field type="uint8_t" name="jammer_id">Jammer index (0-based, mission order).</field>
-      <field type="float" name="bearing_deg" units="deg">Azimuth from north, clockwise, 0..360, vehicle to emitter.</field>
+      <field type="float" name="bearing_deg" units="deg">Azimuth from north, clockwise, 0..360, vehicle to emitter; NaN if not measured (an RSSI-only receiver).</field>
       <field type="float" name="elevation_deg" units="deg">Elevation above horizontal; NaN if not measured.</field>
-      <field type="float" name="stddev_deg" units="deg">1-sigma bearing uncertainty.</field>
+      <field type="float" name="stddev_deg" units="deg">1-sigma bearing uncertainty; NaN without a bearing.</field>
       <field type="float" name="power_dbm" units="dBm">Received jammer power; NaN if not measured.</field>
     </message>
     <message id="62101" name="SENSOR_LINK">
