@@ -94,7 +94,8 @@ class TrackerCounters:
     power_fused: int = 0
     power_gated: int = 0
     power_other_source: int = 0  # power of a second payload (the track's bias is the first one's): not fused
-    power_only_untracked: int = 0  # an RSSI-only reading of a jammer with no track yet (no prior): dropped
+    # An RSSI-only reading (no bearing) dropped: no track yet (no prior), or a second payload's power.
+    power_only_unused: int = 0
     triangulated: int = 0
     dropped: int = 0  # triangulated tracks the bearings kept contradicting, back to UNKNOWN
     reacquired: int = 0
@@ -107,6 +108,7 @@ class TrackerCounters:
 
 
 _COUNTER_NAMES = tuple(f.name for f in fields(TrackerCounters))
+_POWER_ABS_MAX_DBM = 250.0  # a power reading beyond this magnitude is garbage
 
 
 @dataclass(frozen=True, slots=True)
@@ -283,7 +285,8 @@ class JammerTracker:
             return False
         b = _as_float(bearing_deg)
         # An RSSI receiver (power, no direction) reports a NaN bearing: its power alone is fused.
-        rssi_only = isinstance(b, float) and math.isnan(b) and cfg.use_power and _is_number(power_dbm)
+        rssi_only = (isinstance(b, float) and math.isnan(b) and cfg.use_power and _is_number(power_dbm)
+                     and abs(float(power_dbm)) <= _POWER_ABS_MAX_DBM)  # fmt: skip
         if not rssi_only and not (math.isfinite(b) and abs(b) <= cfg.bearing_abs_max_deg):
             c["bad_bearing"] += 1
             return False
@@ -317,6 +320,7 @@ class JammerTracker:
             elif track.power_source != source:
                 c["power_other_source"] += 1
                 if rssi_only:
+                    c["power_only_unused"] += 1
                     return False
                 power_dbm = math.nan
         if rssi_only:
@@ -324,7 +328,7 @@ class JammerTracker:
         bearing_rad = math.radians(b)
         sigma_rad = math.radians(max(sd, cfg.stddev_min_deg))
         el = self._optional(elevation_deg, 90.0, "bad_elevation") if cfg.use_elevation else math.nan
-        pw = self._optional(power_dbm, 250.0, "bad_power") if cfg.use_power else math.nan
+        pw = self._optional(power_dbm, _POWER_ABS_MAX_DBM, "bad_power") if cfg.use_power else math.nan
         try:
             if track.ekf is None:
                 return self._buffer(track, t, bearing_rad, sigma_rad, xyh[0:2])
@@ -452,8 +456,8 @@ class JammerTracker:
         """An RSSI-only reading: the power updates a track that exists (a mission prior); nothing starts one yet."""
         c = self._counts
         ekf = track.ekf
-        if ekf is None or not abs(power_dbm) <= 250.0:
-            c["power_only_untracked" if ekf is None else "bad_power"] += 1
+        if ekf is None:
+            c["power_only_unused"] += 1
             return False
         try:
             ekf.predict_to(t, self.config.accel_psd_m2ps3, self.config.static_walk_m2ps)

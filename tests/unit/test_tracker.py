@@ -359,7 +359,7 @@ def _fresh() -> tuple[Mission, JammerTracker]:
 
 _DROP_REASONS = (
     "thinned", "bad_id", "bad_time", "bad_bearing", "bad_stddev", "bad_vehicle", "time_backwards", "time_jump",
-    "rate_limited", "gated", "degenerate", "internal_error",
+    "rate_limited", "gated", "degenerate", "internal_error", "power_only_unused",
 )  # fmt: skip
 
 
@@ -753,7 +753,7 @@ def test_an_rssi_only_payload_refines_a_prior_and_cannot_start_a_track() -> None
     no_prior = _mission("paper-static-jamming", drop_priors=True)
     blind = JammerTracker(no_prior)
     assert not blind.update_bearing(1.0, 0, math.nan, math.nan, (0.0, 0.0, 30.0), power_dbm=-60.0)
-    assert blind.counters.power_only_untracked == 1 and blind.status(0) is TrackStatus.UNKNOWN
+    assert blind.counters.power_only_unused == 1 and blind.status(0) is TrackStatus.UNKNOWN
     assert not blind.update_bearing(1.5, 0, math.nan, 2.0, (0.0, 0.0, 30.0))  # neither bearing nor power
     assert blind.counters.bad_bearing == 1
 
@@ -773,3 +773,12 @@ def test_two_payloads_at_one_stamp_are_both_used_and_only_the_first_ones_power()
     assert c.power_fused + c.power_gated == 10 and c.power_other_source == 10
     assert trk.update_bearing(2.0, 0, 62.0, 2.0, v, source=158) is False  # a true duplicate still is one
     assert trk.counters.rate_limited == 1
+    # An RSSI-only reading of the second payload cannot be fused (its bias is not the track's); a NaN
+    # bearing with an absurd power is no reading at all.
+    assert trk.update_bearing(2.4, 0, math.nan, math.nan, v, power_dbm=-47.0, source=25) is False
+    assert trk.counters.power_only_unused == 1
+    for junk in (math.inf, 1e9, math.nan, "x"):
+        before = trk.counters.bad_bearing
+        assert trk.update_bearing(2.6, 0, math.nan, math.nan, v, power_dbm=junk, source=158) is False
+        assert trk.counters.bad_bearing == before + 1
+    assert trk.counters.rejected == _dropped_with_a_reason(trk.counters)
