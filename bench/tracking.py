@@ -59,7 +59,8 @@ def replay_tracking(record_dir: Path, mission: Mission, config: TrackerConfig | 
             next_t += 1.0
         b = bearings[k]
         tracker.update_bearing(t, int(b["jammer_id"]), float(b["bearing_deg"]), float(b["stddev_deg"]), pos[k],
-                               elevation_deg=float(b["elevation_deg"]), power_dbm=float(b["power_dbm"]))
+                               elevation_deg=float(b["elevation_deg"]), power_dbm=float(b["power_dbm"]),
+                               source=int(b["_comp"]))  # fmt: skip
     t_end = float(t_b[order[-1]])
     final = tracker.error_m(t_end, jammers_xy(mission, t_end))
     out: dict[str, Any] = {"record": str(record_dir), "t_end_s": t_end, "jammers": {}}

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.review.jammer_tracking import NEES_95, estimate_series, replay_bearings
 from companion.review.metrics import (
     JUMP_MAX_M,
     TRACKING_LIMITS_M,
@@ -182,6 +183,7 @@ def _jammers(ax: Any, run: Run) -> None:
     colors = ["tab:red", "tab:orange", "tab:pink", "tab:brown", "tab:olive"]
     ids = [j.id for j in mission.jammers] if mission is not None else []
     est: dict[str, list[tuple[float, float, float]]] = {}
+    last_cov: dict[str, FloatArray] = {}
     for rec in run.record.planner:
         for e in rec.get("jammers") or []:
             if not isinstance(e, dict):
@@ -191,6 +193,9 @@ def _jammers(ax: Any, run: Run) -> None:
             key = ids[ident] if isinstance(ident, int) and 0 <= ident < len(ids) else str(ident)
             if isinstance(pos, list | tuple) and len(pos) >= 2:
                 est.setdefault(key, []).append((float(rec["t_s"]), float(pos[0]), float(pos[1])))
+                cov = _array(e.get("cov"), 2)
+                if cov is not None and cov.shape == (2, 2):
+                    last_cov[key] = cov
     if mission is not None and mission.sim is not None and mission.jammers:
         from companion.motion import jammers_xy
 
@@ -213,6 +218,59 @@ def _jammers(ax: Any, run: Run) -> None:
         shown = arr[:: max(1, len(arr) // _MAX_ESTIMATES_SHOWN)]  # an hour of 1 Hz replans would hide the truth
         ax.plot(shown[:, 2], shown[:, 1], ".", color=col, ms=4, alpha=0.5, label=f"{key} estimates")
         ax.plot(arr[-1, 2], arr[-1, 1], "P", color=col, ms=10, mec="k", label=f"{key} last estimate")
+        if key in last_cov:
+            ex, ey = _ellipse(arr[-1, 1:3], last_cov[key], 2.0)
+            ax.plot(ey, ex, "--", color=col, lw=1.0, label=f"{key} last estimate, 2σ")
+
+
+def _ellipse(centre_xy: FloatArray, cov: FloatArray, n_sigma: float) -> tuple[FloatArray, FloatArray]:
+    """x and y (mission frame) of the ``n_sigma`` ellipse of a 2×2 position covariance."""
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    a = np.linspace(0.0, 2.0 * np.pi, 73)
+    circle = np.stack([np.cos(a), np.sin(a)])
+    pts = vecs @ (np.sqrt(np.maximum(vals, 0.0))[:, None] * circle) * n_sigma
+    return centre_xy[0] + pts[0], centre_xy[1] + pts[1]
+
+
+def _jammer_tracking(plt: Any, runs: Sequence[Run]) -> Any:
+    """The estimates the planner used against the truth: error with the 2σ the tracker claimed, NEES with
+    its 95 % interval, and every bearing's error against the truth with those the tracker rejected."""
+    run = runs[0]
+    mission = run.mission
+    if mission is None or mission.sim is None or not mission.jammers:
+        raise Skipped("jammer tracking needs the mission's sim block (the true jammers)")
+    series = estimate_series(run.record, mission)
+    if not series:
+        raise Skipped("no jammer estimates with a covariance in the planner log")
+    replay = replay_bearings(run.record, mission)
+    fig, axes = plt.subplots(3 if replay is not None else 2, 1, figsize=(10, 9), sharex=True)
+    colors = ["tab:red", "tab:orange", "tab:pink", "tab:brown", "tab:olive"]
+    t0 = run.t0_s
+    for n, es in enumerate(series):
+        col = colors[n % len(colors)]
+        axes[0].plot(es.t_s - t0, es.error_m, "-", color=col, lw=1.2, label=f"{es.jammer_id} error")
+        axes[0].plot(es.t_s - t0, 2.0 * es.sigma_m, ":", color=col, lw=1.0, label=f"{es.jammer_id} 2σ claimed")
+        axes[1].semilogy(es.t_s - t0, np.maximum(es.nees, 1e-4), ".", ms=3, color=col,
+                         label=f"{es.jammer_id}: {100 * es.nees_inside_fraction:.0f} % inside")  # fmt: skip
+    for bound in NEES_95:
+        axes[1].axhline(bound, color="k", ls="--", lw=0.8)
+    axes[0].set_ylabel("estimate − truth [m]")
+    axes[0].set_title("Jammer estimates as the planner used them (predicted to each plan's start)")
+    axes[1].set_ylabel("NEES (2 dof)")
+    axes[1].set_title("Normalised estimation error squared; dashed: its 95 % interval")
+    if replay is not None:
+        ok = ~replay.gated
+        axes[2].plot(replay.t_s[ok] - t0, replay.error_deg[ok], ".", ms=2, color="tab:blue", label="fused")
+        axes[2].plot(replay.t_s[replay.gated] - t0, replay.error_deg[replay.gated], "x", ms=4, color="tab:red",
+                     label=f"rejected as outliers ({int(replay.gated.sum())})")  # fmt: skip
+        axes[2].set_ylabel("bearing − true bearing [deg]")
+        axes[2].set_title("Every JAMMER_BEARING against the truth (the tracker replayed over the tlog)")
+    axes[-1].set_xlabel("time since take-off [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    return fig
 
 
 def _data_remaining(plt: Any, runs: Sequence[Run]) -> Any:
@@ -475,6 +533,8 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("energy", "Cumulative energy measures (cf. Figs. 8, 11)", _energy),
     FigureSpec("timing", "Replan solve time and setpoint interval", _timing),
     FigureSpec("tracking", "Tracking error and setpoint continuity, handovers marked", _tracking),
+    FigureSpec("jammer_tracking", "Jammer tracking: error against the truth, NEES, rejected bearings",
+               _jammer_tracking),
     FigureSpec("view3d", "3-D view of the flight", _view3d),
 )
 # Only for --compare: one bar per run makes no sense alone.

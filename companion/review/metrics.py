@@ -77,6 +77,7 @@ __all__ = [
     "handover_times_s",
     "interval_stats_ms",
     "jammer_errors_m",
+    "jammer_index",
     "min_clearance_m",
     "percentile_stats",
     "propulsion_power_w",
@@ -248,7 +249,7 @@ def jammer_errors_m(planner: Sequence[Mapping[str, Any]], mission: Mission | Non
     ids = [j.id for j in mission.jammers]
     for rec in planner:
         for est in rec.get("jammers") or []:
-            idx = _jammer_index(est.get("id"), ids) if isinstance(est, Mapping) else None
+            idx = jammer_index(est.get("id"), ids) if isinstance(est, Mapping) else None
             if idx is None:
                 continue
             t_s, pos = rec.get("t_s"), est.get("position")
@@ -266,7 +267,8 @@ def jammer_errors_m(planner: Sequence[Mapping[str, Any]], mission: Mission | Non
     return out
 
 
-def _jammer_index(ident: Any, ids: list[str]) -> int | None:
+def jammer_index(ident: Any, ids: list[str]) -> int | None:
+    """A planner log's jammer ``id`` (a mission id, or its index) as the mission's index; None if neither."""
     if isinstance(ident, bool):
         return None
     if isinstance(ident, int):

@@ -121,8 +121,12 @@ def flight_tlog(mission: Mission, flight: ScriptedFlight, *, pos_hz: float = 10.
                 link_hz: float = 5.0, ext_hz: float = 2.0,
                 rate_fn: Callable[[FloatArray, FloatArray], FloatArray] | None = None,
                 include: Iterable[str] | None = None, boot_unix_s: float = DEFAULT_BOOT_UNIX_S,
-                time_scale: float = 1.0, wall_of: Callable[[float], float] | None = None) -> TlogBuilder:
+                time_scale: float = 1.0, wall_of: Callable[[float], float] | None = None,
+                bearing_hz: float = 0.0, reflection_every: int = 10) -> TlogBuilder:
     """The tlog a companion would record on ``flight``; ``include`` limits the message types written.
+
+    ``bearing_hz`` > 0 adds JAMMER_BEARING of every jammer (component 158): the true bearing
+    (σ 2° reported, no noise), except every ``reflection_every``-th one per jammer, 30° off.
 
     ``time_scale`` > 1 records a simulation run faster than real time: the tlog (wall) clock
     advances by t / time_scale while the vehicle's boot clock advances by t. ``wall_of`` (vehicle
@@ -198,6 +202,18 @@ def flight_tlog(mission: Mission, flight: ScriptedFlight, *, pos_hz: float = 10.
             for t, r, nbits in zip(tl.tolist(), rate.tolist(), bits.tolist(), strict=True):
                 b.add(boot_unix_s + wall(t) + 0.0005, mavlink.MAVLink_sensor_link_message(
                     int(t * 1e6), k, 10.0 if r > 0 else -5.0, r, int(nbits), int(s.data_bits)), component=159)
+    if bearing_hz > 0 and mission.sim is not None and mission.jammers:
+        from companion.motion import jammers_xy
+
+        tb = np.arange(t0, t1, 1.0 / bearing_hz)
+        pb, _ = at(tb)
+        for n, (t, q) in enumerate(zip(tb.tolist(), pb, strict=True)):
+            truth = jammers_xy(mission, t)
+            for j in range(len(mission.jammers)):
+                az = math.degrees(math.atan2(truth[j, 1] - q[1], truth[j, 0] - q[0]))
+                off = 30.0 if n % reflection_every == reflection_every - 1 else 0.0
+                b.add(boot_unix_s + wall(t) + 0.0006, mavlink.MAVLink_jammer_bearing_message(
+                    int(t * 1e6), j, (az + off) % 360.0, math.nan, 2.0, math.nan), component=158)
     return b
 
 

@@ -17,7 +17,8 @@ from uavdc.mission import Mission, load_mission
 
 ROOT = Path(__file__).resolve().parents[2]
 PATH = [(0.0, 0.0, 30.0), (120.0, -40.0, 30.0), (250.0, 60.0, 30.0), (500.0, 0.0, 30.0)]
-ALL_FIGURES = {"top_view", "data_remaining", "rate", "speed_height", "energy", "timing", "tracking", "view3d"}
+ALL_FIGURES = {"top_view", "data_remaining", "rate", "speed_height", "energy", "timing", "tracking", "view3d",
+               "jammer_tracking"}
 COMMON_ONLY = ["HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN",
                "SET_POSITION_TARGET_LOCAL_NED", "EXTENDED_SYS_STATE"]
 
@@ -198,3 +199,38 @@ def test_compare_same_mission_labels_by_directory(tmp_path: Path) -> None:
     result = review(a, tmp_path / "cmp", compare=[b])
     html = result.report.read_text()
     assert "[runA]" in html and "[runB]" in html
+
+
+def test_the_jammer_tracking_figure_judges_the_estimates_and_finds_the_reflections(tmp_path: Path) -> None:
+    """The planner log's estimates against the truth (the synthetic log's are 20 m north shrinking to 0, 2 m σ):
+    errors and NEES exactly as scripted; the tlog's bearings replayed through the tracker: the 30° reflections
+    are rejected once the track has converged, the true bearings are not, and each bearing's error is known."""
+    from companion.review.jammer_tracking import estimate_series, replay_bearings
+    from companion.review.record import load_record
+
+    mission, path = _mission("paper-static-jamming")
+    f = scripted_flight(mission, PATH, speed_mps=10.0)
+    d = tmp_path / "rec"
+    d.mkdir()
+    flight_tlog(mission, f, bearing_hz=5.0).write(d / "flight.tlog")
+    (d / "mission.json").write_text(path.read_text())
+    log = planner_log(mission, f)
+    (d / "planner.jsonl").write_text("".join(json.dumps(r) + "\n" for r in log))
+    rec = load_record(d, mission=mission)
+    series = estimate_series(rec, mission)
+    assert [s.jammer_id for s in series] == [j.id for j in mission.jammers]
+    t_a, t_b = f.t_takeoff_s, f.t_landed_s
+    expected = 20.0 * (1.0 - (series[0].t_s - t_a) / (t_b - t_a))
+    assert series[0].error_m == pytest.approx(expected, abs=1e-6)
+    assert series[0].sigma_m == pytest.approx(2.0)
+    assert series[0].nees == pytest.approx(expected**2 / 4.0, rel=1e-6)
+    replay = replay_bearings(rec, mission)
+    assert replay is not None and len(replay.t_s) == rec.bearings
+    reflected = np.abs(replay.error_deg) > 15.0
+    assert reflected.mean() == pytest.approx(0.1, abs=0.01)
+    assert np.abs(replay.error_deg[~reflected]).max() < 0.01 and np.abs(replay.error_deg[reflected]).min() > 29.9
+    late = replay.t_s > t_a + 15.0
+    assert replay.gated[reflected & late].mean() >= 0.8
+    assert replay.gated[~reflected].mean() <= 0.02
+    result = review(d, tmp_path / "out")
+    assert "jammer_tracking" in {p.stem for p in result.figures}
