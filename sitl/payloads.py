@@ -73,6 +73,11 @@ class Payloads:
         """Every payload component: the direction finders, then the data radio."""
         return (*(bearing_component(k) for k in range(len(self.finders))), RADIO_COMPONENT)
 
+    @property
+    def fastest_bearing_hz(self) -> float:
+        """The highest JAMMER_BEARING rate of any direction finder."""
+        return max((hz or self.bearing_hz) for hz in self._bearing_hz_of)
+
     def heartbeats(self) -> list[Outgoing]:
         """One HEARTBEAT from every payload component (each is a device on the vehicle's bus)."""
         return [Outgoing(c, payload_heartbeat()) for c in self.components]

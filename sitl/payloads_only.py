@@ -82,7 +82,7 @@ class PayloadsOnly:
         radio_ss, bearing_ss = ss.spawn(2)
         self.payloads = Payloads(mission, np.random.default_rng(radio_ss), np.random.default_rng(bearing_ss),
                                  exact_bearings=exact_bearings)
-        self.position_hz = 2.0 * max(self.payloads.link_hz, self.payloads.bearing_hz, 5.0)
+        self.position_hz = 2.0 * max(self.payloads.link_hz, self.payloads.fastest_bearing_hz, 5.0)
         home = mission.home
         self.home_frame = LocalFrame(Geodetic(home.lat_deg, home.lon_deg, home.alt_m))
         self.counters: dict[str, int] = {}

@@ -140,6 +140,7 @@ def test_several_payloads_are_components_of_their_own_with_their_own_bias() -> N
                 by_comp[out.component].append(out.msg.bearing_deg)
     assert len(by_comp[BEARING_COMPONENT]) == 50 * 2  # 5 Hz (sim.bearing_hz), two jammers
     assert len(by_comp[extra]) == 20 * 2  # its own 2 Hz
+    assert payloads.fastest_bearing_hz == 5.0
     assert np.all(np.isnan(by_comp[extra])) and np.all(np.isfinite(by_comp[BEARING_COMPONENT]))
     # The first payload's draws do not depend on the second being there.
     one = Payloads(m, np.random.default_rng(1), np.random.default_rng(2))
