@@ -199,7 +199,8 @@ async def test_upload_start_fly_then_idle_again(broker: Broker, tmp_path: Path) 
 
 async def test_fifty_bad_payloads_during_a_real_flight(broker: Broker, tmp_path: Path) -> None:  # noqa: F811
     mission_bad, command_bad = _bad_payloads()
-    assert len(mission_bad) + len(command_bad) == 50
+    n_bad = len(mission_bad) + len(command_bad)
+    assert n_bad >= 50
     mission = load_mission(MISSION)
     async with observing(broker, "ground-2") as obs, vehicle(broker, tmp_path, mission) as (sup, link):
         flight = asyncio.create_task(sup.fly(mission))  # --mission with --mqtt: flies at once
@@ -210,13 +211,13 @@ async def test_fifty_bad_payloads_during_a_real_flight(broker: Broker, tmp_path:
         replies = lambda: [e["text"] for e in obs.of("events") if e["kind"] == "command"]  # noqa: E731
         await obs.until(lambda: len(obs.of("mission/ack")) >= len(mission_bad)
                         and len(replies()) >= len(command_bad))
-        assert not flight.done() and sup.state is SupervisorState.FLYING  # all 50 answered in the air
+        assert not flight.done() and sup.state is SupervisorState.FLYING  # all answered in the air
         record = await asyncio.wait_for(flight, 90)
         # Started with its mission, the companion takes none from the ground, even after landing.
         assert "takes no missions" in (sup.offer_mission(mission) or "")
         assert "takes no missions" in (sup.command(Command.START) or "")
 
-    assert link.stats.received - received0 == 50
+    assert link.stats.received - received0 == n_bad
     acks = obs.of("mission/ack")
     assert len(acks) == len(mission_bad)
     for ack, (_, word) in zip(acks, mission_bad, strict=True):

@@ -132,7 +132,8 @@ async def test_upload_start_status_until_done(broker: Broker) -> None:  # noqa: 
 
 
 def _bad_payloads() -> tuple[list[tuple[bytes, str]], list[tuple[bytes, str]]]:
-    """50 different bad messages: (payload, a word the reason must contain) for the mission and command topics."""
+    """At least 50 different bad messages (every invalid mission file of tests/data/invalid, then the rest):
+    (payload, a word the reason must contain) for the mission and command topics."""
     valid = MISSION.read_bytes()
     doc = json.loads(valid)
     mission_bad: list[tuple[bytes, str]] = [(p.read_bytes(), ":") for p in INVALID]
@@ -172,7 +173,7 @@ def _bad_payloads() -> tuple[list[tuple[bytes, str]], list[tuple[bytes, str]]]:
 
 async def test_fifty_bad_payloads_during_flight_change_nothing(broker: Broker) -> None:  # noqa: F811
     mission_bad, command_bad = _bad_payloads()
-    assert len(mission_bad) + len(command_bad) == 50
+    assert len(mission_bad) + len(command_bad) >= 50
     assert len({p for p, _ in mission_bad}) == len(mission_bad)
     assert len({p for p, _ in command_bad}) == len(command_bad)
     mission = load_mission(MISSION)
@@ -189,7 +190,7 @@ async def test_fifty_bad_payloads_during_flight_change_nothing(broker: Broker) -
         await send(broker, TOPICS.command, [p for p, _ in command_bad])
         await obs.until(lambda: len(obs.of("mission/ack")) >= len(mission_bad)
                         and len(obs.events("command")) >= 1 + len(command_bad))
-        assert flight.phase == "COLLECT"  # still in the air for all 50
+        assert flight.phase == "COLLECT"  # still in the air for all of them
         flight.allow_landing()
         await asyncio.wait_for(flying, 20)
 
@@ -205,7 +206,7 @@ async def test_fifty_bad_payloads_during_flight_change_nothing(broker: Broker) -
         assert ("rejected" in text or "refused" in text) and word in text, (word, text)
     assert flight.missions_offered == 2  # the initial one, and the valid one refused while flying
     assert flight.outcome() == reference_outcome(mission, steps=STEPS)
-    assert link.stats.received == 1 + 50
+    assert link.stats.received == 1 + len(mission_bad) + len(command_bad)
 
 
 async def test_broker_restart_mid_flight(broker: Broker) -> None:  # noqa: F811

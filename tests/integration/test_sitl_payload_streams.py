@@ -57,11 +57,17 @@ async def test_link_rate_mean_and_bit_cap_and_bearing_noise(start_sitl, mav_clie
     assert bits[-1] == links[-1].bits_required == 100_000  # 22 s at ~11.8 kbit/s would be more
     assert bits[len(bits) // 4] < 100_000
 
+    # The default direction finder is realistic (docs/sitl-fidelity.md): 2-degree noise, and 5 % of the
+    # bearings multipath reflections 20-40 degrees off either way, still reported with the nominal 2 degrees.
     errs: dict[int, list[float]] = {0: [], 1: []}
     for b in bearings:
         truth = azimuth_deg((0.0, 0.0, 0.0), jam[b.jammer_id])
         errs[b.jammer_id].append((b.bearing_deg - truth + 180.0) % 360.0 - 180.0)
         assert b.stddev_deg == pytest.approx(2.0)
-    for e in errs.values():
-        assert abs(np.mean(e)) < 0.3
-        assert np.std(e) == pytest.approx(2.0, rel=0.2)
+    for e in map(np.asarray, errs.values()):
+        reflected = np.abs(e) > 12.0
+        assert reflected.mean() == pytest.approx(0.05, abs=0.02)
+        assert np.all(np.abs(e[reflected]) < 40.0 + 4 * 2.0)
+        assert abs(np.mean(e[~reflected])) < 0.3
+        assert np.std(e[~reflected]) == pytest.approx(2.0, rel=0.2)
+    assert len({round(m.power_dbm, 6) for m in bearings if m.jammer_id == 0}) > 100  # faded, not the exact power

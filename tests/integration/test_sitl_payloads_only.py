@@ -77,8 +77,11 @@ async def test_payloads_follow_the_autopilot_position(start_sitl, mav_client, de
     for b in late:
         jam = payloads.payloads.jammers.position_xyh((b.time_usec - t0_us) / 1e6)[b.jammer_id]
         errs.append((b.bearing_deg - azimuth_deg(truth_xyh, jam) + 180.0) % 360.0 - 180.0)
-    assert abs(float(np.mean(errs))) < 2.0
-    assert float(np.std(errs)) < 4.0
+    # The direction finder is realistic: about 5 % of bearings are reflections 20-40 degrees off.
+    inliers = np.array([e for e in errs if abs(e) < 15.0])
+    assert len(inliers) >= 0.8 * len(errs)
+    assert abs(float(np.mean(inliers))) < 2.0
+    assert float(np.std(inliers)) < 4.0
     # The link improved as the vehicle approached the sensor node.
     assert np.mean([m.sinr_db for m in links[-20:]]) > np.mean([m.sinr_db for m in links[:20]])
 
