@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from companion.estimation.bearing import wrap_pi
 
 __all__ = ["BearingEkf", "Innovation", "bearing_innovation", "elevation_innovation", "power_innovation",
-           "predict_cv"]  # fmt: skip
+           "predict_cv", "predict_ou", "with_bias"]  # fmt: skip
 
 FloatArray = NDArray[np.float64]
 
@@ -255,7 +255,7 @@ class BearingEkf:
 
     def reset(self, x: FloatArray, p: FloatArray) -> None:
         """From (x, y, vx, vy) (bias 0 ± its prior) or (x, y, vx, vy, b) and its covariance."""
-        self.x, self.p = _with_bias(np.asarray(x, dtype=float).reshape(-1), np.asarray(p, dtype=float),
+        self.x, self.p = with_bias(np.asarray(x, dtype=float).reshape(-1), np.asarray(p, dtype=float),
                                     self.bias_var0)  # fmt: skip
         if self.static:
             self.x, self.p = predict_static(self.x, self.p, 0.0, 0.0)
@@ -285,7 +285,7 @@ class BearingEkf:
         self.p = out
 
 
-def _with_bias(x: FloatArray, p: FloatArray, bias_var0: float) -> tuple[FloatArray, FloatArray]:
+def with_bias(x: FloatArray, p: FloatArray, bias_var0: float) -> tuple[FloatArray, FloatArray]:
     """A 5-state (x, y, vx, vy, b) from a 4-state (a fresh bias) or itself."""
     if x.size == 5:
         return x.copy(), p.reshape(5, 5).copy()

@@ -49,7 +49,7 @@ from companion.estimation.turn import TurnEkf
 from companion.planning.types import JammerEstimate
 from uavdc.mission import MAX_COORD_M, Mission
 
-__all__ = ["JammerTracker", "TrackInfo", "TrackStatus", "TrackerCounters"]
+__all__ = ["JammerTracker", "TrackInfo", "TrackStatus", "TrackerCounters", "source_of"]
 
 FloatArray = NDArray[np.float64]
 
@@ -121,6 +121,12 @@ class TrackInfo:
     static_probability: float  # weight of the static hypothesis (NaN while UNKNOWN)
     last_bearing_s: float | None  # time of the last bearing that passed the time checks
     power_sigma_db: float = math.nan  # the power noise learnt so far (NaN: no power fused yet)
+
+
+def source_of(msg: Any) -> int:
+    """The payload a reading came from: its MAVLink component (0 when the message does not say)."""
+    get = getattr(msg, "get_srcComponent", None)
+    return int(get()) if callable(get) else 0
 
 
 def _is_number(value: Any) -> bool:
@@ -245,8 +251,7 @@ class JammerTracker:
             self._counts["received"] += 1
             self._counts["bad_time"] += 1
             return False
-        get_source = getattr(msg, "get_srcComponent", None)
-        source = int(get_source()) if callable(get_source) else 0
+        source = source_of(msg)
         return self.update_bearing(
             t_s, args[0], args[1], args[2], vehicle_xyh,
             elevation_deg=getattr(msg, "elevation_deg", math.nan), power_dbm=getattr(msg, "power_dbm", math.nan),
@@ -323,13 +328,13 @@ class JammerTracker:
                     c["power_only_unused"] += 1
                     return False
                 power_dbm = math.nan
-        if rssi_only:
-            return self._fuse_rssi(track, t, xyh, float(power_dbm))
         bearing_rad = math.radians(b)
         sigma_rad = math.radians(max(sd, cfg.stddev_min_deg))
         el = self._optional(elevation_deg, 90.0, "bad_elevation") if cfg.use_elevation else math.nan
         pw = self._optional(power_dbm, _POWER_ABS_MAX_DBM, "bad_power") if cfg.use_power else math.nan
         try:
+            if rssi_only:
+                return self._fuse_rssi(track, t, xyh, pw)
             if track.ekf is None:
                 return self._buffer(track, t, bearing_rad, sigma_rad, xyh[0:2])
             return self._fuse(track.ekf, track, t, bearing_rad, sigma_rad, xyh, math.radians(el), pw)
@@ -459,15 +464,10 @@ class JammerTracker:
         if ekf is None:
             c["power_only_unused"] += 1
             return False
-        try:
-            ekf.predict_to(t, self.config.accel_psd_m2ps3, self.config.static_walk_m2ps)
-            out = self._fuse_power(ekf, track, power_dbm, xyh)
-            if not ekf.is_finite():
-                raise ArithmeticError("non-finite EKF state")
-        except (ArithmeticError, ValueError, np.linalg.LinAlgError):
-            c["internal_error"] += 1
-            self._restart(track, t)
-            return False
+        ekf.predict_to(t, self.config.accel_psd_m2ps3, self.config.static_walk_m2ps)
+        out = self._fuse_power(ekf, track, power_dbm, xyh)
+        if not ekf.is_finite():
+            raise ArithmeticError("non-finite EKF state")
         if out == "accepted":
             ekf.limit_speed(self.config.speed_max_mps)
             c["accepted"] += 1

@@ -27,7 +27,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.estimation.ekf import BearingEkf
+from companion.estimation.ekf import BearingEkf, with_bias
 
 __all__ = ["TurnEkf", "predict_ct"]
 
@@ -96,7 +96,7 @@ class TurnEkf(BearingEkf):
         if xa.size == 6:
             self.x, self.p = xa.copy(), pa.reshape(6, 6).copy()
             return
-        x5, p5 = BearingEkf(xa, pa, self.t_s, bias_sigma_db=math.sqrt(self.bias_var0)).kinematic_and_bias()
+        x5, p5 = with_bias(xa, pa, self.bias_var0)
         idx = [0, 1, 2, 3, 5]  # where (x, y, vx, vy, b) go; ω is 4
         self.x = np.zeros(6)
         self.x[idx] = x5

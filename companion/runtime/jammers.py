@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.estimation.tracker import JammerTracker
+from companion.estimation.tracker import JammerTracker, source_of
 from companion.link.connection import MavConnection
 from companion.planning.types import JammerEstimate, VehicleState
 from companion.runtime.telemetry_view import TelemetryView
@@ -21,12 +21,6 @@ __all__ = ["BEARING_STAMP_TRUST_S", "PLAN_SIGMA", "JammerService"]
 BEARING_STAMP_TRUST_S = 2.0  # vehicle s: a bearing stamp further from now is not on the vehicle clock
 # Corridors are cut against the jammer estimate inflated by this many position standard deviations.
 PLAN_SIGMA = 1.0
-
-
-def _source(rx: Any) -> int:
-    """The payload a reading came from: its MAVLink component (0 when the message does not say)."""
-    get = getattr(rx, "get_srcComponent", None)
-    return int(get()) if callable(get) else 0
 
 
 class JammerService:
@@ -48,7 +42,7 @@ class JammerService:
                         t_s, p = self.bearing_time_and_place(rx, st)
                         self.tracker.update_bearing(t_s, rx.jammer_id, rx.bearing_deg, rx.stddev_deg, p,
                                                     elevation_deg=rx.elevation_deg, power_dbm=rx.power_dbm,
-                                                    source=_source(rx))  # fmt: skip
+                                                    source=source_of(rx))  # fmt: skip
             except LinkLost:
                 await asyncio.sleep(wall_s(0.5))
 
