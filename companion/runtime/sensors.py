@@ -45,7 +45,7 @@ class ShortfallKind(enum.Enum):
 
     UNSERVABLE = "the radio model shows it unservable"  # its last replan found no corridor (Algorithm 1)
     FLICKERING = "its corridor kept vanishing"  # given up after MAX_TAKE_BACKS returns without data
-    TIME_LIMIT = "the mission time limit"  # given up while the radio model still had a corridor for it
+    TIME_LIMIT = "the mission time limit"  # given up when the time ran out (corridor or not at that moment)
     NO_READINGS = "no SENSOR_LINK reading ever arrived from it"  # the data radio is silent: nothing is known
 
     @property
@@ -163,10 +163,11 @@ class SensorService:
 
     def give_up(self, i: int, why: str, *, kind: ShortfallKind = ShortfallKind.TIME_LIMIT) -> None:
         """Skip SN i for the rest of the flight (reported in the outcome with ``why``)."""
+        # Out of time is out of time, even if the last replan happened to find no corridor for the SN: an
+        # SN that is really unservable is skipped by the plans and waited for at the goal (settle_at_goal)
+        # well before the limit, while a corridor missing at that one moment may be an estimate's doing.
         if i in self._given_up:
             return
-        if kind is ShortfallKind.TIME_LIMIT and i in self._unservable:
-            kind = ShortfallKind.UNSERVABLE  # out of time while the radio model had no corridor for it anyway
         self._given_up[i] = kind
         self._unservable[i] = f"given up: {why}"
         self._events.emit("sensor", f"giving up on {self._mission.sensors[i].id}: {why}")

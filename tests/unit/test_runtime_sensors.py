@@ -101,3 +101,17 @@ def test_shortfalls_say_why_and_only_the_radio_model_verifies_one() -> None:
     assert not silent.heard_any
     assert {sf.kind for sf in silent.shortfalls()} == {ShortfallKind.NO_READINGS}
     assert not ShortfallKind.NO_READINGS.verified
+
+
+def test_an_sn_without_a_corridor_when_the_time_runs_out_is_short_for_the_time_limit() -> None:
+    """Regression: a replan that found no corridor for the SN just before the mission time limit (a jammer
+    estimate still settling) made the time-limited flight count as completed, its SN "unservable"."""
+    from companion.runtime.sensors import ShortfallKind
+
+    s, _ = _service()
+    for i in range(len(MISSION.sensors)):
+        s.receive(i, float(MISSION.sensors[i].data_bits) if i else 0.0)  # only sn1 is missing data
+    s.note_corridors([Unservable(0, "sn1", "jammer j1 within 40 m of the sensor")])
+    s.give_up_missing("mission time limit (12 s)")
+    (sf,) = s.shortfalls()
+    assert sf.sensor_id == "sn1" and sf.kind is ShortfallKind.TIME_LIMIT and not sf.kind.verified
