@@ -90,9 +90,18 @@ class TrackerConfig:
       every model (:mod:`companion.estimation.ekf`): prior 0 ± this (a payload's calibration,
       ±3 dB is typical, and the jammer's actual EIRP against the mission's ``tx_power_mw``),
       drifting by this many dB²/s (temperature, antenna pattern; 1e-4: 1 dB in about 3 h).
-      A track triangulated later starts from the bias its payload's other tracks learnt, widened
-      by ``jammer_eirp_sigma_db`` (how far one jammer's EIRP may differ from another's, relative
-      to the mission's ``tx_power_mw``).
+      ``share_payload_bias``: one payload's readings of every jammer share its calibration, so each
+      track also takes in what the payload's other tracks learnt of it (every
+      ``bias_share_interval_s``, and exactly at the output, :meth:`JammerTracker._with_payload_bias`),
+      each passing on its own readings only; a jammer moving past a vehicle that flies straight
+      cannot separate its range from the bias by itself. ``jammer_eirp_sigma_db`` is how far one
+      jammer's EIRP may differ from the mission's ``tx_power_mw`` (the planner takes it as exact).
+      0.5 dB, chosen by ``bench.sensing`` over the shipped missions (20 seeds, default payload):
+      without sharing multi-sensor ends 40 / 88 m off (median / p95), with 0.5 dB 20 / 46 m; 0.3 dB
+      gains little more (17 / 43 m) and let one static-jamming seed end 242 m off on a wrong shared bias.
+    * ``fading_log_mean`` -- in dB a Rician-faded reading averages below the path loss by
+      :func:`~companion.estimation.ekf.rician_db_mean` of the mission's K (-0.41 dB at K = 10 dB);
+      off for a payload that reports unfaded (or well averaged) power.
 
     Output:
 
@@ -138,13 +147,16 @@ class TrackerConfig:
     use_elevation: bool = True
     use_power: bool = True
     power_sigma_db: float = 3.0
+    fading_log_mean: bool = True
     adapt_power_noise: bool = True
     power_sigma_min_db: float = 0.5
     power_sigma_max_db: float = 10.0
     power_noise_forgetting: float = 0.02
     power_bias_sigma_db: float = 3.0
     power_bias_walk_db2ps: float = 1e-4
-    jammer_eirp_sigma_db: float = 1.0
+    jammer_eirp_sigma_db: float = 0.5
+    share_payload_bias: bool = True
+    bias_share_interval_s: float = 1.0
 
     radius_sigma: float = 3.0
     radius_min_m: float = 1.0

@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from companion.estimation.bearing import wrap_pi
 
 __all__ = ["BearingEkf", "Innovation", "bearing_innovation", "elevation_innovation", "power_innovation",
-           "predict_cv", "predict_ou", "with_bias"]  # fmt: skip
+           "predict_cv", "predict_ou", "rician_db_mean", "with_bias"]  # fmt: skip
 
 FloatArray = NDArray[np.float64]
 
@@ -152,6 +152,20 @@ def elevation_innovation(x: FloatArray, elevation_rad: float, sigma_rad: float, 
     return Innovation(elevation_rad - math.atan2(dh, rh), k * dx, k * dy, sigma_rad * sigma_rad)
 
 
+def rician_db_mean(k_db: float) -> float:
+    """E[10 log10 |h|²] of Rician fading with factor K and E|h|² = 1 (dB, <= 0).
+
+    A faded power reading averages to the path loss of (6)-(7) in watts, not in dB: in dB its
+    mean lies below by ln(K / (K + 1)) + E1(K) nepers (the log-moment of the noncentral χ² with
+    2 degrees of freedom), -0.41 dB at K = 10 dB and -2.5 dB (Euler's γ) for Rayleigh fading.
+    """
+    from scipy.special import exp1  # imported here: scipy is heavy, and only a tracker needs it
+
+    k = 10.0 ** (k_db / 10.0)
+    nepers = math.log(k / (k + 1.0)) + float(exp1(k)) if k > 1e-12 else -float(np.euler_gamma)
+    return 10.0 / math.log(10.0) * nepers
+
+
 def power_innovation(x: FloatArray, power_dbm: float, sigma_db: float, vehicle_xyh: FloatArray, jammer_h_m: float,
                      ref_dbm: float, alpha: float, min_range_m: float,
                      bias_db: float = 0.0) -> Innovation | None:  # fmt: skip
@@ -233,6 +247,16 @@ class BearingEkf:
         p_new = self.p - beta * np.outer(k, ph)
         if beta < 1.0:
             p_new += beta * (1.0 - beta) * inn.nu * inn.nu * np.outer(k, k)
+        self.p = 0.5 * (p_new + p_new.T)
+        if self.static:
+            self.x[2:4] = 0.0
+
+    def observe_bias(self, value_db: float, var_db2: float) -> None:
+        """Kalman update with a direct measurement of the bias (the last state component)."""
+        ph = self.p[:, -1].copy()
+        k = ph / (ph[-1] + var_db2)
+        self.x = self.x + k * (value_db - self.x[-1])
+        p_new = self.p - np.outer(k, ph)
         self.p = 0.5 * (p_new + p_new.T)
         if self.static:
             self.x[2:4] = 0.0

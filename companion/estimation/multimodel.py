@@ -130,16 +130,26 @@ class MultiModelFilter:
         self.models[loser].reset(x, p)
         self._misfit[loser] = 0
 
-    def combined(self, dt_s: float = 0.0, q: float = 0.0, q_static: float = 0.0) -> tuple[FloatArray, FloatArray]:
-        """Moment-matched mean and covariance of (x, y, vx, vy), optionally predicted ``dt_s`` ahead."""
+    def combined(self, dt_s: float = 0.0, q: float = 0.0, q_static: float = 0.0, *,
+                 with_bias: bool = False) -> tuple[FloatArray, FloatArray]:  # fmt: skip
+        """Moment-matched mean and covariance of (x, y, vx, vy), optionally predicted ``dt_s`` ahead.
+
+        ``with_bias``: of (x, y, vx, vy, b), the power bias and its cross-covariance included.
+        """
         preds = [m.predicted(dt_s, q, q_static) if dt_s > 0 else (m.x, m.p) for m in self.models]
-        x = np.zeros(4)
-        for mu_i, (xi, _) in zip(self.mu, preds, strict=True):
-            x += mu_i * xi[:4]
-        p = np.zeros((4, 4))
-        for mu_i, (xi, pi) in zip(self.mu, preds, strict=True):
-            d = xi[:4] - x
-            p += mu_i * (pi[:4, :4] + np.outer(d, d))
+        if with_bias:
+            idx = [0, 1, 2, 3, -1]
+            parts = [(xi[idx], pi[np.ix_(idx, idx)]) for xi, pi in preds]
+        else:  # the per-reading path: plain slices
+            parts = [(xi[:4], pi[:4, :4]) for xi, pi in preds]
+        n = 5 if with_bias else 4
+        x = np.zeros(n)
+        for mu_i, (xi, _) in zip(self.mu, parts, strict=True):
+            x += mu_i * xi
+        p = np.zeros((n, n))
+        for mu_i, (xi, pi) in zip(self.mu, parts, strict=True):
+            d = xi - x
+            p += mu_i * (pi + np.outer(d, d))
         return x, 0.5 * (p + p.T)
 
     def bias(self) -> tuple[float, float]:
@@ -148,6 +158,11 @@ class MultiModelFilter:
         var = np.array([m.p[-1, -1] for m in self.models])
         mean = float(self.mu @ means)
         return mean, float(self.mu @ (var + (means - mean) ** 2))
+
+    def observe_bias(self, value_db: float, var_db2: float) -> None:
+        """A direct measurement of the power bias, in every model alike (the model weights do not change)."""
+        for m in self.models:
+            m.observe_bias(value_db, var_db2)
 
     def is_finite(self) -> bool:
         # one sum per model: NaN and inf propagate into it

@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from companion.estimation.bearing import wrap_deg
 from companion.estimation.config import TrackerConfig
-from companion.estimation.ekf import bearing_innovation, elevation_innovation, power_innovation
+from companion.estimation.ekf import bearing_innovation, elevation_innovation, power_innovation, rician_db_mean
 from companion.estimation.multimodel import MultiModelFilter
 from companion.estimation.triangulation import Bearings, Fix, TriangulationLimits, triangulate
 from companion.estimation.turn import TurnEkf
@@ -149,6 +149,8 @@ class _Track:
     """Mutable per-jammer state: the filter, or the triangulation ring buffer before it."""
 
     __slots__ = (
+        "bias_prior",
+        "bias_shared_t",
         "ekf",
         "gate_streak",
         "height_m",
@@ -179,6 +181,9 @@ class _Track:
         self.last_t_of: dict[int, float] = {}  # per payload (MAVLink component): its last reading's time
         # The payload whose power the track's bias state describes (one bias per track).
         self.power_source: int | None = None
+        # The (mean dB, variance) the bias state started from: what the track knew of it before its own readings.
+        self.bias_prior = (0.0, 1.0)
+        self.bias_shared_t = -math.inf  # when the other tracks' evidence on the bias was last taken in
         self.last_t: float | None = None  # time of the last message that passed the time checks
         self.time_streak = 0
         self.time_streak_last = math.nan
@@ -226,7 +231,9 @@ class JammerTracker:
             self._restart(track, 0.0)
             self._tracks.append(track)
         # Received power at 1 m, dBm: P_j μ0 of (7); the path loss is d^-α.
-        self._ref_dbm = [10.0 * math.log10(j.tx_power_mw * mission.radio.mu0) for j in mission.jammers]
+        # In dB a faded reading averages below that by the fading's log-moment (-0.41 dB at K = 10 dB).
+        fade_db = rician_db_mean(mission.radio.rician_k_db) if cfg.fading_log_mean else 0.0
+        self._ref_dbm = [10.0 * math.log10(j.tx_power_mw * mission.radio.mu0) + fade_db for j in mission.jammers]
         self._alpha = float(mission.radio.path_loss_exponent)
         box = mission.box()
         self._box_centre = np.array([0.5 * (box.x_m[0] + box.x_m[1]), 0.5 * (box.y_m[0] + box.y_m[1])])
@@ -357,6 +364,8 @@ class JammerTracker:
         x0 = np.array([track.prior[0], track.prior[1], 0.0, 0.0])
         p0 = np.diag([cfg.prior_sigma_m**2] * 2 + [cfg.speed_max_mps**2] * 2)
         track.ekf = self._bank(x0, p0, t)
+        track.bias_prior = (0.0, cfg.power_bias_sigma_db**2)
+        track.bias_shared_t = -math.inf
 
     def _time_ok(self, track: _Track, t: float, source: int) -> bool:
         """Order, rate and jump checks on one jammer's time stamps; re-bases on a confirmed new clock."""
@@ -454,6 +463,9 @@ class JammerTracker:
         s_db = self._power_sigma_db(ekf, track, power_dbm, xyh)
         gates = (cfg.gate_nis, cfg.log_odds_max, cfg.reacquire_after_n, cfg.reseed_sigma_m)
         out = ekf.update(lambda x: power_innovation(x, power_dbm, s_db, xyh, h_j, ref, alpha, r_min, x[-1]), *gates)
+        if ekf.t_s - track.bias_shared_t >= cfg.bias_share_interval_s:
+            track.bias_shared_t = ekf.t_s
+            self._share_bias(ekf, track)
         self._counts["power_fused" if out == "accepted" else "power_gated"] += 1
         return out
 
@@ -549,37 +561,96 @@ class JammerTracker:
         p0[2, 2] = p0[3, 3] = cfg.speed_max_mps**2
         x0 = np.array([result.position[0], result.position[1], 0.0, 0.0, 0.0])
         p0[4, 4] = cfg.power_bias_sigma_db**2
-        known = self._payload_bias(track)
+        known = self._payload_evidence(track)
         if known is not None:
-            # The payload's bias is known from its other tracks; this jammer's EIRP may differ from the mission's.
-            x0[4], p0[4, 4] = known[0], known[1] + cfg.jammer_eirp_sigma_db**2
+            # The payload's bias is known from its other tracks (this jammer's EIRP may differ from the
+            # mission's: the evidence says so); with the prior, it is where this track's bias starts.
+            var0 = cfg.power_bias_sigma_db**2
+            p0[4, 4] = 1.0 / (1.0 / var0 + 1.0 / known[1])
+            x0[4] = p0[4, 4] * known[0] / known[1]
         track.ekf = self._bank(x0, p0, t)
+        track.bias_prior = (float(x0[4]), float(p0[4, 4]))
+        track.bias_shared_t = -math.inf
         track.triangulated = True
         track.clear_ring()
         self._counts["triangulated"] += 1
 
-    def _payload_bias(self, track: _Track) -> tuple[float, float] | None:
-        """The power bias of ``track``'s payload as its other tracks know it (inverse-variance mean), if any.
+    def _payload_evidence(self, track: _Track) -> tuple[float, float] | None:
+        """What the other tracks of ``track``'s payload say about its bias: (mean dB, variance), if anything.
 
-        A bias is the payload's calibration plus each jammer's EIRP error: a track started late
-        (triangulated) begins from what the payload's other tracks learnt, not from 0 ± the prior,
-        so its power gives it a range at once instead of being absorbed by a bias the bearings of a
-        short baseline cannot separate from the range.
+        A track's bias b_j is the payload's calibration β plus its jammer's EIRP error e_j
+        (``jammer_eirp_sigma_db``). Given β the tracks are independent (other jammers, other fades),
+        so each track's own readings give a likelihood of b_j: its posterior over the prior it
+        started from (information 1/v - 1/v0). Each becomes evidence on β widened by e_j, these add
+        up, and widened again by e_i they say what b_i should be. No track's own readings are counted
+        twice: a track's prior is taken out before its evidence is passed on.
         """
-        if track.power_source is None:
+        if track.power_source is None or not self.config.share_payload_bias:
             return None
-        weight = weighted = 0.0
+        eirp_var = self.config.jammer_eirp_sigma_db**2
+        info_sum = weighted = 0.0
         for other in self._tracks:
             if other is track or other.ekf is None or other.power_source != track.power_source:
                 continue
             b, b_var = other.ekf.bias()
-            if b_var >= self.config.power_bias_sigma_db**2 * 0.5:
-                continue  # that track has not learnt it either
-            weight += 1.0 / b_var
-            weighted += b / b_var
-        if weight == 0.0:
+            m0, v0 = other.bias_prior
+            info = 1.0 / b_var - 1.0 / v0
+            if not info > 0.1 / v0:
+                continue  # its readings have told it little about the bias yet (and the ratio is ill-conditioned)
+            mean = (b / b_var - m0 / v0) / info
+            w = info / (1.0 + info * eirp_var)
+            info_sum += w
+            weighted += w * mean
+        if info_sum == 0.0:
             return None
-        return weighted / weight, 1.0 / weight
+        return weighted / info_sum, 1.0 / info_sum + eirp_var
+
+    def _share_bias(self, ekf: MultiModelFilter, track: _Track) -> None:
+        """Take the payload's other tracks' evidence on the bias into the filter: its bias prior is replaced.
+
+        The filters linearise the path loss and gate the readings around their own bias; a moving
+        jammer's track left to itself keeps a wrong one (the range takes the blame). The prior the
+        track started from, N(m0, v0), becomes the mission prior combined with the other tracks'
+        evidence now (:meth:`_payload_evidence`), applied as the one scalar update that turns one
+        into the other; ``bias_prior`` records it, so the evidence this track passes on stays its own.
+        Only gains are taken in (evidence that has grown); a shrinking one leaves the prior as it is.
+        """
+        evidence = self._payload_evidence(track)
+        if evidence is None:
+            return
+        mean_o, var_o = evidence
+        v_new = 1.0 / (1.0 / self.config.power_bias_sigma_db**2 + 1.0 / var_o)
+        b_new = v_new * mean_o / var_o
+        m0, v0 = track.bias_prior
+        d_info = 1.0 / v_new - 1.0 / v0
+        if not d_info > 1e-9:
+            return
+        ekf.observe_bias((b_new / v_new - m0 / v0) / d_info, 1.0 / d_info)
+        track.bias_prior = (b_new, v_new)
+
+    def _with_payload_bias(self, track: _Track, x: FloatArray, p: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(x, y, vx, vy) of a (x, y, vx, vy, b) estimate, conditioned on what the payload's other tracks know of b.
+
+        One payload's readings of every jammer share its calibration; a moving jammer seen from a
+        vehicle flying straight cannot tell its range from that bias (a 3 dB error is 41 % of the range
+        at α = 2), while other jammers may. The track's bias marginal is replaced by the one that uses
+        all the evidence (its own readings, the prior, the other tracks'), and the kinematic state follows
+        it through the cross-covariance: x + k (b* - b), P - k kᵀ (v - v*), k = P_xb / v. Applied to the
+        output only: the filters keep their own readings, so nothing is fused twice.
+        """
+        evidence = self._payload_evidence(track)
+        b, v = float(x[4]), float(p[4, 4])
+        if evidence is None or not v > 0.0:
+            return x[:4].copy(), p[:4, :4].copy()
+        mean_o, var_o = evidence
+        m0, v0 = track.bias_prior
+        info = max(1.0 / v - 1.0 / v0, 0.0)
+        eta = b / v - m0 / v0
+        v_new = 1.0 / (1.0 / self.config.power_bias_sigma_db**2 + info + 1.0 / var_o)
+        b_new = v_new * (eta + mean_o / var_o)
+        k = p[:4, 4] / v
+        p4 = p[:4, :4] - np.outer(k, k) * (v - v_new)
+        return x[:4] + k * (b_new - b), 0.5 * (p4 + p4.T)
 
     # -- output -------------------------------------------------------------
 
@@ -625,12 +696,13 @@ class JammerTracker:
         cfg = self.config
         dt = t_s - ekf.t_s
         if dt <= 0.0 or track.last_t is None:  # a prior does not age before the jammer's first bearing
-            return ekf.combined()
+            return self._with_payload_bias(track, *ekf.combined(with_bias=True))
         if dt > cfg.max_predict_s:
             x, p = ekf.combined()
             pos_var = max(cfg.prior_sigma_m**2, float(np.max(np.linalg.eigvalsh(p[0:2, 0:2]))))
             return np.array([x[0], x[1], 0.0, 0.0]), np.diag([pos_var, pos_var] + [cfg.speed_max_mps**2] * 2)
-        return ekf.combined(dt, cfg.accel_psd_m2ps3, cfg.static_walk_m2ps)
+        return self._with_payload_bias(
+            track, *ekf.combined(dt, cfg.accel_psd_m2ps3, cfg.static_walk_m2ps, with_bias=True))
 
     def estimates(self, t_s: float, *, horizon_s: float = 0.0) -> list[JammerEstimate]:
         """One estimate per mission jammer, in mission order (UNKNOWN ones are placeholders)."""

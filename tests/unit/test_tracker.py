@@ -26,6 +26,8 @@ MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 # Tests of an unbiased power model use a tracker told that its payload is calibrated (bias prior ~0);
 # the default tracker doubts the calibration by 3 dB (test_a_biased_payload_is_learnt_...).
 CALIBRATED = TrackerConfig(power_bias_sigma_db=0.01)
+# Power readings without fading (the exact payload, power_fading=False): no fading log-mean either.
+EXACT_POWER = replace(CALIBRATED, fading_log_mean=False)
 FloatArray = NDArray[np.float64]
 
 
@@ -605,7 +607,7 @@ def test_bearings_from_the_sitl_sensor_converge(name: str, limit_m: float) -> No
     path = _mission_path(m, 10.0)
     for seed in (21, 22):
         sensor = DirectionFinder.exact(RadioChannel.from_mission(m), 2.0, np.random.default_rng(seed))
-        trk = JammerTracker(m, config=CALIBRATED)
+        trk = JammerTracker(m, config=EXACT_POWER)
         for k in range(1, 301):
             t = k / 5.0
             v = path(t)
@@ -653,9 +655,9 @@ def test_a_precise_power_sensor_is_trusted_and_shrinks_the_range_error() -> None
     estimate's radius still contains the truth."""
     m = _mission("paper-dynamic-jamming")
     fixed = _fly(m, seed=2, duration_s=90.0, power=True, power_fading=False,
-                 tracker=JammerTracker(m, config=replace(CALIBRATED, adapt_power_noise=False)))
+                 tracker=JammerTracker(m, config=replace(EXACT_POWER, adapt_power_noise=False)))
     learnt = _fly(m, seed=2, duration_s=90.0, power=True, power_fading=False,
-                  tracker=JammerTracker(m, config=CALIBRATED))
+                  tracker=JammerTracker(m, config=EXACT_POWER))
     floor = TrackerConfig().power_sigma_min_db
     assert all(learnt.tracker.info(j).power_sigma_db == pytest.approx(floor) for j in range(len(m.jammers)))
     last = slice(-30, None)
@@ -701,6 +703,47 @@ def test_a_biased_payload_is_learnt_and_does_not_move_the_jammers(bias_db: float
     assert float(np.max(learnt.errors[-1])) <= 10.0, learnt.errors[-1]
     assert float(np.max(trusted.errors[-1])) >= 3.0 * float(np.max(learnt.errors[-1])), trusted.errors[-1]
     assert np.all(learnt.inside[-1])
+
+
+def test_one_payloads_bias_is_learnt_once_for_all_its_jammers() -> None:
+    """A static jammer fixes the payload's 3 dB bias; a jammer moving past a vehicle that flies straight
+    cannot tell its range from that bias on its own. Sharing the bias (one payload, one calibration) brings
+    the moving one in, and the static one's bias is not made more certain by its own evidence coming back
+    (each track passes on its own readings only, its prior taken out)."""
+    motion = {"j1": {"type": "static", "position": [300.0, 160.0]},
+              "j2": {"type": "waypoints", "points": [[0.0, 100.0, 200.0], [60.0, 460.0, 200.0]],
+                     "repeat": "pingpong"}}  # fmt: skip
+    m = _mission("paper-static-jamming", motion=motion)
+    path = _path([(0.0, 0.0, 30.0), (500.0, 0.0, 30.0)], 8.0)
+    final: dict[bool, list[float]] = {True: [], False: []}
+    for seed in range(1, 7):
+        static_var = {}
+        for share in (True, False):
+            trk = JammerTracker(m, config=replace(TrackerConfig(), share_payload_bias=share))
+            f = _fly(m, seed, power=True, power_bias_db=3.0, path=path, tracker=trk)
+            final[share].append(float(f.errors[-1, 1]))
+            ekf = f.tracker._tracks[0].ekf
+            assert ekf is not None
+            b, static_var[share] = ekf.bias()
+            # the fading's log-mean is modelled: the static track's bias is the payload's
+            assert b == pytest.approx(3.0, abs=max(0.5, 3.0 * math.sqrt(static_var[share])))
+            assert float(f.errors[-1, 0]) <= 3.0
+        assert static_var[True] >= 0.9 * static_var[False], static_var
+    assert np.median(final[True]) <= 0.8 * np.median(final[False]), final  # measured: 27 m against 38 m
+
+
+def test_the_log_mean_of_rician_fading_matches_its_draws() -> None:
+    """E[10 log10 |h|²] in closed form against a million draws, and its limits (Rayleigh: -10 γ / ln 10 dB)."""
+    from companion.estimation.ekf import rician_db_mean
+
+    rng = np.random.default_rng(0)
+    for k_db in (0.0, 6.0, 10.0, 20.0):
+        k = 10.0 ** (k_db / 10.0)
+        h = math.sqrt(k / (k + 1.0)) + math.sqrt(0.5 / (k + 1.0)) * (rng.standard_normal(10**6)
+                                                                    + 1j * rng.standard_normal(10**6))
+        assert rician_db_mean(k_db) == pytest.approx(float(np.mean(10.0 * np.log10(np.abs(h) ** 2))), abs=0.02)
+    assert rician_db_mean(-50.0) == pytest.approx(-10.0 * float(np.euler_gamma) / math.log(10.0), abs=1e-3)
+    assert rician_db_mean(60.0) == pytest.approx(0.0, abs=1e-5)
 
 
 def test_a_bearing_inside_the_gate_that_may_be_a_reflection_moves_the_state_less() -> None:
