@@ -170,8 +170,11 @@ class PayloadsOnly:
             for attempt in range(3):
                 self._to_vehicle(M.MAVLink_command_long_message(system, M.MAV_COMP_ID_AUTOPILOT1, command, attempt,
                                                                 *p))
+                # asyncio.timeout, not wait_for: Python 3.11's wait_for may return the ack and swallow a
+                # cancellation that came with it (gh-86296), and __aexit__ then waited for this task forever.
                 with contextlib.suppress(TimeoutError):
-                    return await asyncio.wait_for(asyncio.shield(fut), REQUEST_TIMEOUT_S)
+                    async with asyncio.timeout(REQUEST_TIMEOUT_S):
+                        return await asyncio.shield(fut)
             return None
         finally:
             self._acks.pop(command, None)
@@ -187,9 +190,11 @@ class PayloadsOnly:
 
     async def _request_position(self, system: int) -> None:
         interval_us = 1e6 / self.position_hz
+        # Counted when asked, not when acknowledged: the autopilot streams as soon as it has the command,
+        # before its COMMAND_ACK is back.
+        self._count("position_requests")
         result = await self._command(system, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                                      interval_us)
-        self._count("position_requests")
         if result != M.MAV_RESULT_ACCEPTED:
             # Older ArduPilot: the stream group instead (PX4 ignores it).
             self._to_vehicle(M.MAVLink_request_data_stream_message(system, M.MAV_COMP_ID_AUTOPILOT1,
@@ -217,7 +222,8 @@ class PayloadsOnly:
         """Ask for the positions, check they come at the rate asked for, ask again when not (or after a reboot)."""
         while True:
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._need_request.wait(), CHECK_PERIOD_S)
+                async with asyncio.timeout(CHECK_PERIOD_S):
+                    await self._need_request.wait()
             if self.autopilot is None or time.monotonic() - self._heartbeat_wall > self._heartbeat_gap_s():
                 continue  # not heard (yet, or rebooting): its HEARTBEAT coming back triggers the request
             if self._need_request.is_set() or not self.position_ok():

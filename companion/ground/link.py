@@ -328,8 +328,9 @@ class GroundLink:
                 self._published += 1
             await session.publish(self._topics.online, encode_online(False), qos=1, retain=True)
 
-        with contextlib.suppress(GroundLinkError, TimeoutError):
-            await asyncio.wait_for(goodbye(), _CLOSE_FLUSH_S)
+        with contextlib.suppress(GroundLinkError, TimeoutError):  # asyncio.timeout: see client._reraise_lost_cancel
+            async with asyncio.timeout(_CLOSE_FLUSH_S):
+                await goodbye()
 
 
 def _single(eg: BaseExceptionGroup[BaseException]) -> BaseException:

@@ -693,9 +693,11 @@ class PlannerWorker:
             self._pump()
             answer = req.future
         try:
-            # On a timeout (or our cancellation) wait_for cancels the request's future: a request not yet
+            # On a timeout (or our cancellation) the awaited request future is cancelled: a request not yet
             # sent is skipped, one in flight is still computed (the worker answers in order) and dropped.
-            return await asyncio.wait_for(answer, timeout_s)
+            # asyncio.timeout, not wait_for: Python 3.11's wait_for may swallow a cancellation (gh-86296).
+            async with asyncio.timeout(timeout_s):
+                return await answer
         except TimeoutError:
             late_ms = (timeout_s or 0.0) * 1e3
             return ReplanFailure(f"replan late (> {late_ms:.0f} ms)", late_ms, WorkerFault.LATE)

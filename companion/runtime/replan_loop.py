@@ -270,8 +270,9 @@ class ReplanLoop:
             except Exception as exc:  # planner trouble never ends the flight
                 self.replans_failed += 1
                 self._events.emit("replan", f"error {type(exc).__name__}: {exc}")
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._now.wait(), self._clock.wall_s(wait_s))
+            with contextlib.suppress(TimeoutError):  # asyncio.timeout: wait_for may swallow a cancel (3.11)
+                async with asyncio.timeout(self._clock.wall_s(wait_s)):
+                    await self._now.wait()
 
     async def _watch(self) -> None:
         while True:
