@@ -65,6 +65,10 @@ class TrackerConfig:
       independent ones). 5 ms allows a 200 Hz sensor.
     * ``max_predict_s`` -- a gap longer than this is not predicted through: the
       velocity is forgotten and the position uncertainty reset to ``prior_sigma_m``.
+    * ``lost_after_s`` -- a jammer its payload has not reported for this long, while the payload
+      kept reporting the others, is LOST (switched off, or gone): its track ends and the planner
+      leaves it out, until it is heard again. 30 s is 150 missed readings at 5 Hz; a jammer within a
+      few km is far above a direction finder's sensitivity (a 5 W jammer at 1 km: about -61 dBm).
     * ``time_confirm_n`` -- a time stamp that goes backwards, or jumps ahead by more
       than ``max_predict_s``, is rejected unless this many consecutive messages agree
       on the new time base (sensor reboot, long pause); then the track is re-based.
@@ -140,6 +144,7 @@ class TrackerConfig:
     reacquire_inflation: float = 4.0
     min_interval_s: float = 0.005
     max_predict_s: float = 60.0
+    lost_after_s: float = 30.0
     time_confirm_n: int = 5
     stddev_min_deg: float = 0.2
     stddev_max_deg: float = 45.0

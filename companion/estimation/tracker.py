@@ -59,6 +59,9 @@ class TrackStatus(enum.Enum):
 
     UNKNOWN = "unknown"  # no prior and no triangulation yet
     TRACKING = "tracking"  # the EKF runs (from the prior or a triangulation)
+    # Its payload kept reporting other jammers but not this one for lost_after_s (switched off, gone):
+    # left out of the plans like an UNKNOWN one, and started afresh when it is heard again.
+    LOST = "lost"
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,6 +103,8 @@ class TrackerCounters:
     dropped: int = 0  # triangulated tracks the bearings kept contradicting, back to UNKNOWN
     reacquired: int = 0
     time_rebased: int = 0
+    lost: int = 0  # tracks ended: their payload heard the other jammers but not them for lost_after_s
+    found_again: int = 0  # lost tracks heard again (started afresh)
 
     @property
     def rejected(self) -> int:
@@ -109,6 +114,9 @@ class TrackerCounters:
 
 _COUNTER_NAMES = tuple(f.name for f in fields(TrackerCounters))
 _POWER_ABS_MAX_DBM = 250.0  # a power reading beyond this magnitude is garbage
+# A payload that reported nothing for this long had a gap (its link, a reboot): the silence of a
+# jammer is counted only from when the payload was heard again.
+PAYLOAD_GAP_S = 5.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,6 +167,7 @@ class _Track:
         "last_kept_t",
         "last_t",
         "last_t_of",
+        "lost",
         "power_source",
         "power_var_db2",
         "prior",
@@ -189,6 +198,7 @@ class _Track:
         self.time_streak_last = math.nan
         self.gate_streak = 0
         self.triangulated = False  # the filter started from a triangulation (not a mission prior)
+        self.lost = False  # TrackStatus.LOST (see JammerTracker._end_silent_tracks)
         self.power_var_db2 = math.nan  # learnt variance of the power measurement (see _power_sigma_db)
         self.ring_o = np.zeros((buffer_len, 2))
         self.ring_b = np.zeros(buffer_len)
@@ -225,6 +235,9 @@ class JammerTracker:
             max_range_m=cfg.max_range_m, max_rel_sigma=cfg.tri_max_rel_sigma, gate_sigma=math.sqrt(cfg.gate_nis),
         )
         self._tracks: list[_Track] = []
+        # Per payload: its last reading of any jammer, and since when it has reported without a gap.
+        self._payload_last_t: dict[int, float] = {}
+        self._payload_since: dict[int, float] = {}
         for i, jammer in enumerate(mission.jammers):
             track = _Track(i, float(jammer.height_m), cfg.tri_buffer_len)
             track.prior = None if jammer.prior is None else (float(jammer.prior[0]), float(jammer.prior[1]))
@@ -321,7 +334,12 @@ class JammerTracker:
         track = self._tracks[idx]
         if not self._time_ok(track, t, source):
             return False
+        if track.lost:
+            track.lost = False
+            c["found_again"] += 1
+            self._restart(track, t)  # it may be anywhere now: from its prior, or triangulated afresh
         track.last_t_of[source] = t
+        self._end_silent_tracks(track, t, source)
         if track.last_t is None and track.ekf is not None:
             track.ekf.set_time(t)  # a mission prior describes the jammer when its bearings start
         track.last_t = t
@@ -350,6 +368,35 @@ class JammerTracker:
             c["internal_error"] += 1
             self._restart(track, t)
             return False
+
+    def _end_silent_tracks(self, heard: _Track, t: float, source: int) -> None:
+        """End the tracks that payload ``source`` has stopped hearing while it still hears ``heard``.
+
+        A jammer that is switched off (or leaves) sends nothing, and a track kept alive on its last
+        estimate would keep cutting corridors around a jammer that is not there. Silence of the whole
+        payload (its link, its power) says nothing about one jammer: only a payload that keeps
+        reporting others ends a track. A silent track is only ended, not trusted to be gone for good:
+        the next reading of that jammer starts it afresh.
+        """
+        limit = self.config.lost_after_s
+        prev = self._payload_last_t.get(source)
+        if prev is None or not prev <= t <= prev + PAYLOAD_GAP_S:
+            self._payload_since[source] = t  # the payload was silent (or its clock moved): hearing resumes now
+        self._payload_last_t[source] = t
+        since = self._payload_since[source]
+        for other in self._tracks:
+            if other is heard or other.lost or (other.ekf is None and not other.ring_len):
+                continue
+            last = other.last_t_of.get(source)
+            if last is None or t - max(last, since) <= limit:
+                continue
+            if any(t - u <= limit for u in other.last_t_of.values()):
+                continue  # another payload still hears it (same clock: the vehicle's)
+            other.lost = True
+            other.ekf = None
+            other.triangulated = False
+            other.clear_ring()
+            self._counts["lost"] += 1
 
     def _restart(self, track: _Track, t: float) -> None:
         """Back to the mission prior (or UNKNOWN without one)."""
@@ -655,13 +702,16 @@ class JammerTracker:
     # -- output -------------------------------------------------------------
 
     def status(self, index: int) -> TrackStatus:
-        return TrackStatus.UNKNOWN if self._tracks[index].ekf is None else TrackStatus.TRACKING
+        track = self._tracks[index]
+        if track.lost:
+            return TrackStatus.LOST
+        return TrackStatus.UNKNOWN if track.ekf is None else TrackStatus.TRACKING
 
     def info(self, index: int) -> TrackInfo:
         track = self._tracks[index]
         ekf = track.ekf
         if ekf is None:
-            return TrackInfo(index, TrackStatus.UNKNOWN, "none", math.nan, track.last_t)
+            return TrackInfo(index, self.status(index), "none", math.nan, track.last_t)
         origin = "triangulation" if track.triangulated else "prior"
         return TrackInfo(index, TrackStatus.TRACKING, origin, float(ekf.mu[0]), track.last_t,
                          math.sqrt(track.power_var_db2))  # fmt: skip

@@ -627,8 +627,12 @@ def test_a_vehicle_on_top_of_the_estimate_is_degenerate_not_fatal() -> None:
     assert prior is not None
     assert trk.update_bearing(1.0, 0, 90.0, 2.0, (prior[0], prior[1], 30.0)) is False
     assert trk.counters.degenerate == 1
-    assert trk.update_bearing(2.0, 0, 90.0, 0.0, (prior[0] - 50.0, prior[1] - 50.0, 30.0)) in (True, False)
-    assert trk.counters.bad_stddev == 0  # a reported sigma of 0 is raised to the floor, not refused
+    before = trk.counters.accepted + trk.counters.gated
+    used = trk.update_bearing(2.0, 0, 90.0, 0.0, (prior[0] - 50.0, prior[1] - 50.0, 30.0))
+    # a reported sigma of 0 is raised to the floor, not refused: the bearing reaches the filter's gate
+    assert trk.counters.bad_stddev == 0
+    assert trk.counters.accepted + trk.counters.gated == before + 1
+    assert used is (trk.counters.accepted == 1)
 
 
 # -- learnt power noise -----------------------------------------------------------
@@ -825,3 +829,42 @@ def test_two_payloads_at_one_stamp_are_both_used_and_only_the_first_ones_power()
         assert trk.update_bearing(2.6, 0, math.nan, math.nan, v, power_dbm=junk, source=158) is False
         assert trk.counters.bad_bearing == before + 1
     assert trk.counters.rejected == _dropped_with_a_reason(trk.counters)
+
+
+def test_a_jammer_its_payload_stops_hearing_is_lost_and_found_again() -> None:
+    """A track ends with its detections: j2 goes silent while the payload keeps reporting j1, so after
+    lost_after_s it is LOST and left out of the plans' estimates; heard again, it starts afresh. A payload
+    that falls silent altogether ends nothing (its link, not the jammers)."""
+    m = _mission("paper-static-jamming")
+    truth = JammerTruth(m)
+    path = _mission_path(m, 5.0)
+    trk = JammerTracker(m)
+    limit = trk.config.lost_after_s
+
+    def reading(t: float, j: int) -> None:
+        v, q = path(t), truth.position_xy(t)[j]
+        b = math.degrees(math.atan2(q[1] - v[1], q[0] - v[0])) % 360.0
+        trk.update_bearing(t, j, b, 2.0, v)
+
+    t = 0.0
+    for k in range(1, 101):  # 20 s of both
+        t = k / 5.0
+        reading(t, 0)
+        reading(t, 1)
+    assert [trk.status(j) for j in range(2)] == [TrackStatus.TRACKING] * 2
+    for k in range(1, round(5 * (limit + 2.0))):  # j1 only, for longer than the limit
+        reading(t + k / 5.0, 0)
+        if k / 5.0 < limit:
+            assert trk.status(1) is TrackStatus.TRACKING
+    t += round(5 * (limit + 2.0)) / 5.0
+    assert trk.status(1) is TrackStatus.LOST and trk.info(1).status is TrackStatus.LOST
+    assert [e.index for e in trk.known_estimates(t)] == [0] and trk.counters.lost == 1
+    reading(t + 0.2, 1)  # heard again: from its prior, tracking
+    assert trk.status(1) is TrackStatus.TRACKING and trk.counters.found_again == 1
+    # The whole payload silent for longer than the limit (within max_predict_s), then back: its first
+    # reading (of j1) does not end j2, whose reading follows.
+    t += 0.2 + 0.5 * (limit + trk.config.max_predict_s)
+    reading(t, 0)
+    assert trk.status(1) is TrackStatus.TRACKING and trk.counters.time_jump == 0
+    reading(t, 1)
+    assert [trk.status(j) for j in range(2)] == [TrackStatus.TRACKING] * 2 and trk.counters.lost == 1
