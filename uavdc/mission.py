@@ -284,6 +284,9 @@ class PlannerConfig(_Model):
     sca_max_iters: Annotated[int, Field(ge=1, le=1000)] = 20
     sca_tol: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 1e-3
     initializer: Literal["cfc", "astar", "dwa"] = "cfc"
+    # The chance that each jammer is no closer to a corridor point than the corridor assumes: the estimate
+    # is inflated by Φ⁻¹(p) of its position σ (a chance constraint); null: by 1 σ, whatever p that is.
+    corridor_confidence: Annotated[float, Field(gt=0.5, lt=1, allow_inf_nan=False)] | None = None
 
     @model_validator(mode="after")
     def _weights(self) -> PlannerConfig:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 from collections.abc import Callable
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -16,11 +17,23 @@ from companion.runtime.telemetry_view import TelemetryView
 from uavdc.errors import LinkLost
 from uavdc.mission import Mission
 
-__all__ = ["BEARING_STAMP_TRUST_S", "PLAN_SIGMA", "JammerService"]
+__all__ = ["BEARING_STAMP_TRUST_S", "PLAN_SIGMA", "JammerService", "margin_sigmas"]
 
 BEARING_STAMP_TRUST_S = 2.0  # vehicle s: a bearing stamp further from now is not on the vehicle clock
-# Corridors are cut against the jammer estimate inflated by this many position standard deviations.
+# Corridors are cut against the jammer estimate inflated by this many position standard deviations
+# (unless the mission's planner.corridor_confidence asks for a chance constraint).
 PLAN_SIGMA = 1.0
+
+
+def margin_sigmas(confidence: float | None) -> float:
+    """Position σs the corridors keep from each jammer estimate: Φ⁻¹(p) for a chance p, else PLAN_SIGMA.
+
+    A corridor point x is cut against the estimate μ inflated by r; the true jammer is closer to x
+    than the corridor assumed only if its offset along x − μ exceeds r, which for a Gaussian estimate
+    has probability 1 − Φ(r / σ) with σ ≤ the largest axis: r = Φ⁻¹(p) σ_max keeps it below 1 − p,
+    per point and per jammer (1.645 σ for 95 %; the fixed 1 σ is 84 %).
+    """
+    return PLAN_SIGMA if confidence is None else NormalDist().inv_cdf(confidence)
 
 
 class JammerService:
@@ -31,6 +44,7 @@ class JammerService:
         self._view = view
         self._clock = clock
         self.tracker = JammerTracker(mission)
+        self._margin_sigmas = margin_sigmas(mission.planner.corridor_confidence)
 
     async def run(self, link: MavConnection, wall_s: Callable[[float], float]) -> None:
         """Follow JAMMER_BEARING on ``link``; ``wall_s`` turns vehicle seconds into wall seconds."""
@@ -63,7 +77,7 @@ class JammerService:
         return st.t_s, st.p
 
     def planner_estimates(self, t_s: float) -> list[JammerEstimate]:
-        """Tracker estimates with the corridor inflation the planner uses (PLAN_SIGMA of the position σ).
+        """Tracker estimates with the corridor inflation the planner uses (:func:`margin_sigmas` of the position σ).
 
         The tracker's ``radius_m`` is 3σ. Jammers only limit the data rate, never safety (obstacles and
         limits do not depend on them), and a shortfall is made up by the next replans (the data still
@@ -76,7 +90,8 @@ class JammerService:
         if not self._mission.jammers:
             return []
         out: list[JammerEstimate] = self.tracker.known_estimates(t_s)
-        return [dataclasses.replace(j, radius_m=j.radius_m * PLAN_SIGMA / 3.0) for j in out]
+        sigmas = self._margin_sigmas
+        return [dataclasses.replace(j, radius_m=j.radius_m * sigmas / 3.0) for j in out]
 
     def tracked_now(self) -> tuple[float, dict[int, list[float]]]:
         """The tracker's estimates now (not predicted to the plan's start): what the tracking error is judged on."""
