@@ -328,9 +328,12 @@ class GroundLink:
                 self._published += 1
             await session.publish(self._topics.online, encode_online(False), qos=1, retain=True)
 
-        with contextlib.suppress(GroundLinkError, TimeoutError):  # asyncio.timeout: see client._reraise_lost_cancel
-            async with asyncio.timeout(_CLOSE_FLUSH_S):
-                await goodbye()
+        # wait_for, not asyncio.timeout: it runs the goodbye as a task of its own. This runs in the
+        # closing task's ``finally``, whose cancel request is still counted, and the session's publish
+        # re-raises a counted cancel (client._reraise_lost_cancel): in this task the goodbye would end
+        # before its first message (the last events were lost that way).
+        with contextlib.suppress(GroundLinkError, TimeoutError):
+            await asyncio.wait_for(goodbye(), _CLOSE_FLUSH_S)
 
 
 def _single(eg: BaseExceptionGroup[BaseException]) -> BaseException:
